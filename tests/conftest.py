@@ -1,0 +1,79 @@
+"""Shared builders for the tests: tiny actors and a tiny vectorised gymnasium env."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import pytest
+import torch
+from gymnasium.vector import AutoresetMode, SyncVectorEnv
+from tensordict.nn import TensorDictModule
+from tensordict.nn.distributions import NormalParamExtractor
+from torch import distributions as D
+from torchrl.envs import Compose, DoubleToFloat, GymWrapper, RewardSum, StepCounter, TransformedEnv
+from torchrl.modules import IndependentNormal, ProbabilisticActor, TanhNormal
+
+from torchrl_ue import AnnealedNormalScale
+
+DISTRIBUTIONS = {
+    "normal": D.Normal,
+    "independent_normal": IndependentNormal,
+    "tanh_normal": TanhNormal,
+}
+
+
+def make_actor(
+    distribution: str = "tanh_normal",
+    obs_dim: int = 3,
+    act_dim: int = 2,
+    annealed_scale: bool = False,
+    seed: int = 0,
+) -> ProbabilisticActor:
+    torch.manual_seed(seed)
+    if annealed_scale:
+        net = torch.nn.Sequential(
+            torch.nn.Linear(obs_dim, 16),
+            torch.nn.Tanh(),
+            torch.nn.Linear(16, act_dim),
+            AnnealedNormalScale(1_000),
+        )
+    else:
+        net = torch.nn.Sequential(
+            torch.nn.Linear(obs_dim, 16),
+            torch.nn.Tanh(),
+            torch.nn.Linear(16, 2 * act_dim),
+            NormalParamExtractor(),
+        )
+    kwargs = {"low": -torch.ones(act_dim), "high": torch.ones(act_dim)}
+    return ProbabilisticActor(
+        TensorDictModule(net, in_keys=["observation"], out_keys=["loc", "scale"]),
+        in_keys=["loc", "scale"],
+        distribution_class=DISTRIBUTIONS[distribution],
+        distribution_kwargs=kwargs if distribution == "tanh_normal" else {},
+        return_log_prob=True,
+    )
+
+
+def perturb_(module: torch.nn.Module, scale: float = 0.1, seed: int = 1) -> None:
+    """Moves every trainable parameter, as an optimiser step would."""
+    gen = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for p in module.parameters():
+            if p.requires_grad:
+                p.add_(scale * torch.randn(p.shape, generator=gen))
+
+
+def make_pendulum_env(num_envs: int = 2, horizon: int = 40) -> TransformedEnv:
+    """A vectorised Pendulum built the safe way (autoreset DISABLED)."""
+    venv = SyncVectorEnv(
+        [lambda: gym.make("Pendulum-v1") for _ in range(num_envs)],
+        autoreset_mode=AutoresetMode.DISABLED,
+    )
+    return TransformedEnv(
+        GymWrapper(venv),
+        Compose(DoubleToFloat(), StepCounter(horizon), RewardSum()),
+    )
+
+
+@pytest.fixture(params=sorted(DISTRIBUTIONS))
+def distribution(request) -> str:
+    return request.param

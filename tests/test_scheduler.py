@@ -1,0 +1,111 @@
+import math
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from tests.conftest import make_actor, perturb_
+from torchrl_ue import ThresholdScheduler, UncertaintyGate
+
+
+def batch(ratios, explore=None):
+    ratios = torch.as_tensor(ratios, dtype=torch.float32)
+    if explore is None:
+        explore = torch.ones_like(ratios, dtype=torch.bool)
+    return TensorDict({"ue_ratio": ratios, "ue_explore": explore}, batch_size=ratios.shape)
+
+
+def make_scheduler(uncertainty):
+    gate = UncertaintyGate(make_actor())
+    return gate, ThresholdScheduler(gate, uncertainty)
+
+
+def test_sets_next_tau_and_reports_pu_under_current_tau():
+    gate, sched = make_scheduler(0.6)
+    r = [0.4, 0.1, 0.3, 0.2, 0.5]
+    sched(batch(r))
+    assert gate.tau.item() == pytest.approx(0.3)
+    assert sched.stats["tau"] == 0.0 and sched.stats["posterior_uncertainty"] == 1.0
+    # second batch collected under tau = 0.3: 0.1 and 0.25 lie below -> PU = 0.6
+    r2 = [0.1, 0.25, 0.35, 0.9, 0.3]
+    sched(batch(r2))
+    s = sched.stats
+    assert s["k"] == 1 and s["tau"] == pytest.approx(0.3)
+    assert s["posterior_uncertainty"] == pytest.approx(0.6)
+    assert s["next_tau"] == pytest.approx(0.3) and gate.tau.item() == pytest.approx(0.3)
+    assert s["ratio_median"] == pytest.approx(0.3)
+    assert s["ratio_mean"] == pytest.approx(sum(r2) / 5)
+    assert int(sched.k) == 2
+
+
+def test_snapshots_actor_after_each_batch():
+    gate, sched = make_scheduler(0.9)
+    perturb_(gate.actor, 0.2)
+    assert not all(
+        torch.equal(p, q) for p, q in zip(gate.actor.parameters(), gate.prev_actor.parameters())
+    )
+    sched(batch(torch.rand(10)))
+    for p, q in zip(gate.actor.parameters(), gate.prev_actor.parameters()):
+        assert torch.equal(p, q)
+
+
+def test_uncertainty_schedule_is_called_with_k():
+    seen = []
+
+    def schedule(k):
+        seen.append(k)
+        return [1.0, 0.8, 0.0][k]
+
+    gate, sched = make_scheduler(schedule)
+    r = torch.arange(10, dtype=torch.float32)
+    sched(batch(r))
+    assert gate.tau.item() == 0.0 and sched.stats["uncertainty"] == 1.0
+    sched(batch(r))
+    assert gate.tau.item() == 2.0 and sched.stats["uncertainty"] == 0.8  # n = 2
+    sched(batch(r))
+    assert gate.tau.item() == math.inf and sched.stats["uncertainty"] == 0.0
+    assert seen == [0, 1, 2]
+
+
+def test_bad_schedule_value_names_the_batch():
+    gate, sched = make_scheduler(lambda k: 1.5)
+    with pytest.raises(ValueError, match="batch 0.*uncertainty"):
+        sched(batch([0.1, 0.2]))
+
+
+@pytest.mark.parametrize("u", [-0.01, 1.01, float("nan")])
+def test_bad_constant_uncertainty_raises_at_construction(u):
+    with pytest.raises(ValueError, match="uncertainty"):
+        make_scheduler(u)
+
+
+def test_non_finite_ratio_names_the_batch():
+    gate, sched = make_scheduler(0.9)
+    with pytest.raises(ValueError, match="batch 0.*non-finite"):
+        sched(batch([0.1, float("nan")]))
+    assert gate.tau.item() == 0.0 and int(sched.k) == 0
+
+
+def test_missing_ratio_key_is_explained():
+    gate, sched = make_scheduler(0.9)
+    with pytest.raises(KeyError, match="UncertaintyGate"):
+        sched(TensorDict({"x": torch.zeros(3)}, [3]))
+
+
+def test_state_dict_holds_k_only_and_round_trips():
+    gate, sched = make_scheduler(0.9)
+    for _ in range(3):
+        sched(batch(torch.rand(20)))
+    state = sched.state_dict()
+    assert list(state) == ["k"]
+    _, fresh = make_scheduler(0.9)
+    fresh.load_state_dict(state)
+    assert int(fresh.k) == 3
+
+
+def test_passes_the_batch_through_unchanged():
+    gate, sched = make_scheduler(0.9)
+    td = batch(torch.rand(4, 5))
+    before = td.clone()
+    out = sched(td)
+    assert out is td and (out == before).all()

@@ -1,0 +1,160 @@
+"""The collector-side schedule of PPO-UE: threshold, posterior uncertainty, snapshot."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.envs.transforms import Transform
+
+from torchrl_ue.functional import (
+    _check_uncertainty,
+    exploration_threshold,
+    posterior_uncertainty,
+)
+from torchrl_ue.gate import UncertaintyGate
+
+__all__ = ["ThresholdScheduler"]
+
+
+class ThresholdScheduler(Transform):
+    r"""Sets the next exploration threshold of an :class:`~torchrl_ue.UncertaintyGate`.
+
+    Give it to the collector as ``postproc``. On each batch :math:`k` it
+
+    1. computes the batch's posterior uncertainty :math:`PU_k` under the
+       :math:`\tau_k` the batch was collected with
+       (:func:`~torchrl_ue.functional.posterior_uncertainty`);
+    2. sets ``gate.tau`` to :math:`\tau_{k+1}`, ranked from the batch's ratios at
+       uncertainty :math:`U_k` (:func:`~torchrl_ue.functional.exploration_threshold`);
+    3. calls ``gate.snapshot_()``, so that the snapshot holds :math:`\theta_k`
+       while the trainer optimises towards :math:`\theta_{k+1}`.
+
+    The batch passes through unchanged. The latest statistics are kept in
+    :attr:`stats` for logging, and the batch counter ``k`` is a registered
+    buffer, so a run restored from ``state_dict`` continues exactly.
+
+    Args:
+        gate (UncertaintyGate): the trainer-side gate. It is not registered as a
+            submodule: checkpoint it on its own.
+        uncertainty (float or callable): the ratio uncertainty level
+            :math:`U \in [0, 1]`, or a callable ``k -> U_k``.
+
+    Keyword Args:
+        quantiles (sequence of float, optional): ratio quantiles reported in
+            :attr:`stats` as ``ratio_q<100 q>`` (``ratio_median`` for 0.5).
+            Defaults to ``(0.1, 0.5, 0.9)``.
+
+    Attributes:
+        stats (dict): after each batch, ``k``, ``uncertainty`` (:math:`U_k`),
+            ``tau`` (:math:`\tau_k`), ``next_tau`` (:math:`\tau_{k+1}`),
+            ``posterior_uncertainty`` (:math:`PU_k`), ``explore_fraction`` (mean
+            of the gate's explore mask), ``ratio_mean`` and the ratio quantiles,
+            as Python numbers.
+
+    .. note::
+        With a multi-process collector the scheduler acts on the trainer-side
+        gate: call ``collector.update_policy_weights_()`` after each update, as
+        usual, and the workers receive the new threshold and snapshot with the
+        weights.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from tensordict.nn import TensorDictModule
+        >>> from tensordict.nn.distributions import NormalParamExtractor
+        >>> from torchrl.modules import ProbabilisticActor, TanhNormal
+        >>> from torchrl_ue import ThresholdScheduler, UncertaintyGate
+        >>> net = torch.nn.Sequential(torch.nn.Linear(3, 4), NormalParamExtractor())
+        >>> actor = ProbabilisticActor(
+        ...     TensorDictModule(net, in_keys=["observation"], out_keys=["loc", "scale"]),
+        ...     in_keys=["loc", "scale"], distribution_class=TanhNormal,
+        ...     return_log_prob=True)
+        >>> gate = UncertaintyGate(actor)
+        >>> scheduler = ThresholdScheduler(gate, uncertainty=0.6)
+        >>> batch = TensorDict({"ue_ratio": torch.tensor([0.4, 0.1, 0.3, 0.2, 0.5]),
+        ...                     "ue_explore": torch.ones(5, dtype=torch.bool)}, [5])
+        >>> batch = scheduler(batch)
+        >>> gate.tau  # the 2nd smallest ratio, 0-based: floor(0.4 * 5) = 2
+        tensor(0.3000)
+        >>> scheduler.stats["posterior_uncertainty"], int(scheduler.k)
+        (1.0, 1)
+    """
+
+    def __init__(
+        self,
+        gate: UncertaintyGate,
+        uncertainty: float | Callable[[int], float],
+        *,
+        quantiles: Sequence[float] = (0.1, 0.5, 0.9),
+    ) -> None:
+        if not isinstance(gate, UncertaintyGate):
+            raise TypeError(f"gate must be an UncertaintyGate, got {type(gate).__name__}.")
+        if not callable(uncertainty):
+            _check_uncertainty(uncertainty)
+        for q in quantiles:
+            if not 0.0 <= float(q) <= 1.0:
+                raise ValueError(f"quantiles must lie in [0, 1], got {q}.")
+        super().__init__(in_keys=[gate.ratio_key], out_keys=[])
+        # Plain attribute, not a submodule: the gate's state is checkpointed by
+        # its owner, and the scheduler's state_dict holds only its own k.
+        object.__setattr__(self, "_gate", gate)
+        self.uncertainty = uncertainty
+        self.quantiles = tuple(float(q) for q in quantiles)
+        self.register_buffer("k", torch.zeros((), dtype=torch.long))
+        self.stats: dict[str, float] = {}
+
+    @property
+    def gate(self) -> UncertaintyGate:
+        return self._gate
+
+    def uncertainty_at(self, k: int) -> float:
+        """The ratio uncertainty level :math:`U_k` for batch ``k``, validated."""
+        u = self.uncertainty(k) if callable(self.uncertainty) else self.uncertainty
+        try:
+            return _check_uncertainty(u)
+        except ValueError as err:
+            raise ValueError(f"batch {k}: {err}") from None
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        gate = self.gate
+        k = int(self.k)
+        ratios = tensordict.get(gate.ratio_key, None)
+        if ratios is None:
+            raise KeyError(
+                f"batch {k} has no {gate.ratio_key!r}: is the collector's policy "
+                "the UncertaintyGate this scheduler was built with?"
+            )
+        ratios = ratios.detach().reshape(-1).float()
+        u = self.uncertainty_at(k)
+        tau = gate.tau.detach().clone()
+        try:
+            next_tau = exploration_threshold(ratios, u)
+        except ValueError as err:
+            raise ValueError(f"batch {k}: action distance ratio: {err}") from None
+        pu = posterior_uncertainty(ratios, tau)
+
+        gate.tau.copy_(next_tau)
+        gate.snapshot_()
+        self.k.add_(1)
+
+        stats = {
+            "k": k,
+            "uncertainty": u,
+            "tau": tau.item(),
+            "next_tau": next_tau.item(),
+            "posterior_uncertainty": pu.item(),
+            "ratio_mean": ratios.mean().item(),
+        }
+        explore = tensordict.get(gate.explore_key, None)
+        if explore is not None:
+            stats["explore_fraction"] = explore.float().mean().item()
+        values = torch.quantile(ratios, torch.tensor(self.quantiles))
+        for q, v in zip(self.quantiles, values.tolist()):
+            stats["ratio_median" if q == 0.5 else f"ratio_q{round(100 * q):d}"] = v
+        self.stats = stats
+        return tensordict
+
+    def extra_repr(self) -> str:
+        return f"k={int(self.k)}, uncertainty={self.uncertainty!r}"
