@@ -1,0 +1,62 @@
+# PPO-UE training recipe (recipes/ppo_ue.py). Every tunable number lives here or in a group.
+defaults:
+  - env: walker2d
+  - loss: clip_ppo
+  - logger: csv
+  - _self_
+  - experiment: paper
+
+seed: 0
+resume: false          # true: continue the run in hydra.run.dir from its last checkpoint
+threads: 1             # torch.set_num_threads; 1 suits small MLPs on 2 cores
+
+collector:
+  frames_per_batch: 2048     # T_u, the update interval
+  total_frames: 1_000_000    # T
+
+ue:
+  uncertainty: 0.96          # U; 1.0 is plain PPO
+  eps: 1.0e-8
+
+policy:
+  hidden: [64, 64]
+  activation: tanh
+  head_gain: 1.0             # orthogonal gain of the action-mean layer
+  distribution: normal       # normal | tanh_normal
+  std: scheduled             # scheduled (the paper: annealed, not learned) | learned
+  log_std_init: -0.1
+  log_std_end: -1.6
+  annealing_frames: ${collector.total_frames}
+
+critic:
+  hidden: [64, 64]
+  activation: tanh
+
+optim:
+  lr: 3.0e-4
+  anneal_lr: false
+  adam_eps: 1.0e-5
+  epochs: 80                 # K
+  minibatch_size: 2048       # = frames_per_batch: full batch
+  max_grad_norm: 0.5
+
+advantage:
+  gamma: 0.99
+  lmbda: 0.95
+
+eval:
+  episodes: 100
+  max_steps: 2048            # T'_e, the test horizon
+  interval: 200_000          # frames; there is always one at the end
+
+checkpoint:
+  interval: 100_000          # frames; there is always one at the end
+
+hydra:
+  run:
+    dir: outputs/${env.name}/u${ue.uncertainty}_seed${seed}_${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: multirun/${env.name}/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: u${ue.uncertainty}_seed${seed}
+  job:
+    chdir: false

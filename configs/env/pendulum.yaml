@@ -1,0 +1,5 @@
+# A tiny classic-control env for smoke tests and quick checks.
+name: Pendulum-v1
+num_envs: 4
+max_episode_steps: 200
+normalize_obs: false

@@ -1,0 +1,2 @@
+backend: csv
+project: torchrl_ue

@@ -1,0 +1,2 @@
+backend: tensorboard
+project: torchrl_ue

@@ -1,0 +1,2 @@
+backend: wandb
+project: torchrl_ue

@@ -1,0 +1,239 @@
+"""PPO-UE on MuJoCo: TorchRL Collector + UncertaintyGate + ThresholdScheduler + GAE + ClipPPOLoss.
+
+    python recipes/ppo_ue.py                                   # the paper's Walker2d-v5 run, U = 0.96
+    python recipes/ppo_ue.py ue.uncertainty=1.0                # plain PPO, same settings
+    python recipes/ppo_ue.py experiment=smoke loss=a2c         # a few seconds, another loss
+    python recipes/ppo_ue.py hydra.run.dir=DIR resume=true     # continue a run from its checkpoint
+
+Per iteration: collect a batch with the gate (the scheduler runs as the
+collector's postproc: PU of the batch, next threshold, snapshot of the policy)
+-> GAE -> epochs of updates -> log -> evaluate -> checkpoint.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from pathlib import Path
+
+import hydra
+import torch
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig, OmegaConf
+from tensordict import TensorDict
+from torchrl.collectors import Collector
+from torchrl.objectives.value import GAE
+from torchrl.record.loggers import get_logger
+from tqdm import tqdm
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from factories import (  # noqa: E402
+    evaluate,
+    make_actor,
+    make_critic,
+    make_env,
+    make_loss,
+    make_obs_norm,
+    scale_schedule,
+)
+from run_io import (  # noqa: E402
+    CSVTable,
+    CheckpointError,
+    load_checkpoint,
+    rng_state,
+    save_checkpoint,
+    set_rng_state,
+)
+
+from torchrl_ue import ThresholdScheduler, UncertaintyGate  # noqa: E402
+
+CHECKPOINT = "checkpoint.pt"
+DIAGNOSTICS = ("kl_approx", "clip_fraction", "entropy")
+
+
+@hydra.main(config_path="../configs", config_name="config", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    run_dir = Path(HydraConfig.get().runtime.output_dir)
+    if not cfg.resume and (run_dir / CHECKPOINT).exists():
+        sys.exit(f"error: {run_dir} already holds a run; pass resume=true to continue it.")
+    torch.set_num_threads(int(cfg.threads))
+    torch.manual_seed(cfg.seed)
+    OmegaConf.save(cfg, run_dir / "config.yaml", resolve=True)
+
+    # ---- environment, models, gate, loss ------------------------------------------------
+    obs_norm = make_obs_norm() if cfg.env.normalize_obs else None
+    env = make_env(
+        cfg.env.name, cfg.env.num_envs, cfg.env.max_episode_steps, seed=cfg.seed, obs_norm=obs_norm
+    )
+    actor = make_actor(cfg.policy, env)
+    critic = make_critic(cfg.critic, env)
+    std_schedule = scale_schedule(actor)  # None when the std is learned
+    gate = UncertaintyGate(actor, eps=cfg.ue.eps)
+    scheduler = ThresholdScheduler(gate, uncertainty=cfg.ue.uncertainty)
+    loss_module = make_loss(cfg.loss, actor, critic)  # the bare actor: the gate stays on the collector
+    advantage = GAE(
+        gamma=cfg.advantage.gamma,
+        lmbda=cfg.advantage.lmbda,
+        value_network=critic,
+        average_gae=False,
+    )
+    optim = torch.optim.Adam(loss_module.parameters(), lr=cfg.optim.lr, eps=cfg.optim.adam_eps)
+
+    # ---- resume -------------------------------------------------------------------------
+    frames, iteration, wall_before = 0, 0, 0.0
+    next_eval, next_ckpt = cfg.eval.interval, cfg.checkpoint.interval
+    metrics, tests = CSVTable(run_dir / "metrics.csv"), CSVTable(run_dir / "test.csv")
+    if cfg.resume:
+        try:
+            state = load_checkpoint(run_dir / CHECKPOINT)
+            gate.load_state_dict(state["gate"])
+            critic.load_state_dict(state["critic"])
+            loss_module.load_state_dict(state["loss"])
+            scheduler.load_state_dict(state["scheduler"])
+            optim.load_state_dict(state["optim"])
+            if obs_norm is not None:
+                obs_norm.load_state_dict(state["obs_norm"])
+        except (CheckpointError, KeyError, RuntimeError) as err:
+            sys.exit(f"error: cannot resume from {run_dir / CHECKPOINT}: {err}")
+        frames, iteration, wall_before = state["frames"], state["iteration"], state["wall_time"]
+        next_eval, next_ckpt = state["next_eval"], state["next_ckpt"]
+        metrics.truncate("iteration", iteration)
+        tests.truncate("frames", frames)
+        set_rng_state(state["rng"])
+    logger = get_logger(
+        cfg.logger.backend,
+        logger_name=str(run_dir / "logs"),
+        experiment_name=cfg.logger.project,
+    )
+
+    total = int(cfg.collector.total_frames)
+    collector = Collector(
+        env,
+        gate,
+        frames_per_batch=cfg.collector.frames_per_batch,
+        total_frames=total - frames,
+        postproc=scheduler,  # PU_k, tau_{k+1} and the snapshot, before the update
+        auto_register_policy_transforms=False,
+    )
+
+    def checkpoint() -> None:
+        save_checkpoint(
+            run_dir / CHECKPOINT,
+            {
+                "frames": frames,
+                "iteration": iteration,
+                "wall_time": wall_before + time.perf_counter() - start,
+                "next_eval": next_eval,
+                "next_ckpt": next_ckpt,
+                "gate": gate.state_dict(),
+                "critic": critic.state_dict(),
+                "loss": loss_module.state_dict(),
+                "scheduler": scheduler.state_dict(),
+                "optim": optim.state_dict(),
+                "obs_norm": obs_norm.state_dict() if obs_norm is not None else None,
+                "rng": rng_state(),
+                "config": OmegaConf.to_container(cfg, resolve=True),
+            },
+        )
+
+    def run_evaluation() -> None:
+        eval_env = make_env(
+            cfg.env.name,
+            cfg.eval.episodes,
+            cfg.eval.max_steps,
+            seed=cfg.seed + 1_000_003,  # the same test episodes at every evaluation
+            obs_norm=obs_norm.to_observation_norm() if obs_norm is not None else None,
+        )
+        returns = evaluate(eval_env, gate, cfg.eval.max_steps)  # the gate is transparent here
+        eval_env.close()
+        row = {
+            "frames": frames,
+            "test_return_mean": returns.mean().item(),
+            "test_return_std": returns.std().item() if returns.numel() > 1 else 0.0,
+            "test_episodes": returns.numel(),
+            "horizon": cfg.eval.max_steps,
+        }
+        tests.write(row)
+        logger.log_scalar("test_return", row["test_return_mean"], step=frames)
+        bar.write(f"frames {frames}: test return {row['test_return_mean']:.1f} ± {row['test_return_std']:.1f}")
+
+    # ---- training loop ------------------------------------------------------------------
+    bar = tqdm(total=total, initial=frames, unit="frames", dynamic_ncols=True)
+    start = time.perf_counter()
+    tick = start
+    for data in collector:
+        iteration += 1
+        frames += data.numel()
+        done = data["next", "done"].squeeze(-1)
+        episode_returns = data["next", "episode_reward"].squeeze(-1)[done]
+
+        if cfg.optim.anneal_lr:
+            for group in optim.param_groups:
+                group["lr"] = cfg.optim.lr * (1 - (frames - data.numel()) / total)
+
+        with torch.no_grad():
+            advantage(data)
+        flat = data.reshape(-1)
+        sums: dict[str, float] = {}
+        steps = 0
+        for _ in range(cfg.optim.epochs):
+            for idx in torch.randperm(flat.numel()).split(cfg.optim.minibatch_size):
+                terms = loss_module(flat[idx])
+                total_loss = sum(v for k, v in terms.items() if k.startswith("loss_"))
+                optim.zero_grad()
+                total_loss.backward()
+                torch.nn.utils.clip_grad_norm_(loss_module.parameters(), cfg.optim.max_grad_norm)
+                optim.step()
+                for key, value in terms.items():
+                    if key.startswith("loss_") or key in DIAGNOSTICS:
+                        sums[key] = sums.get(key, 0.0) + value.detach().mean().item()
+                steps += 1
+        if std_schedule is not None:
+            std_schedule.step(data.numel())
+
+        now = time.perf_counter()
+        stats = scheduler.stats
+        row = {
+            "iteration": iteration,
+            "frames": frames,
+            "train_return": episode_returns.mean().item() if done.any() else math.nan,
+            "train_episodes": int(done.sum()),
+            "uncertainty": stats["uncertainty"],
+            "tau": stats["tau"],
+            "next_tau": stats["next_tau"],
+            "posterior_uncertainty": stats["posterior_uncertainty"],
+            "explore_fraction": stats["explore_fraction"],
+            "ratio_median": stats["ratio_median"],
+            "ratio_q90": stats["ratio_q90"],
+            **{key: value / steps for key, value in sorted(sums.items())},
+            "lr": optim.param_groups[0]["lr"],
+            "fps": data.numel() / (now - tick),
+            "wall_time": wall_before + now - start,
+        }
+        tick = now
+        metrics.write(row)
+        for key, value in row.items():
+            if key not in ("iteration", "frames"):
+                logger.log_scalar(key, value, step=frames)
+        bar.update(data.numel())
+        bar.set_postfix(
+            fps=f"{row['fps']:.0f}", ret=f"{row['train_return']:.1f}", pu=f"{row['posterior_uncertainty']:.3f}"
+        )
+
+        finished = frames >= total
+        if frames >= next_eval or finished:
+            run_evaluation()
+            while next_eval <= frames:
+                next_eval += cfg.eval.interval
+        if frames >= next_ckpt or finished:
+            while next_ckpt <= frames:
+                next_ckpt += cfg.checkpoint.interval
+            checkpoint()
+    bar.close()
+    collector.shutdown()
+    env.close()
+
+
+if __name__ == "__main__":
+    main()

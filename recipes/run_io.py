@@ -1,0 +1,115 @@
+"""What a run leaves on disk: CSV tables that survive resumption, and atomic checkpoints."""
+
+from __future__ import annotations
+
+import csv
+import os
+import random
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+
+class CSVTable:
+    """An append-only CSV file, one row per call, flushed at once.
+
+    On resumption, :meth:`truncate` drops the rows written after the last
+    checkpoint, so that the table has no duplicated and no missing rows.
+    The columns are fixed by the first row written (or by the existing header).
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.fieldnames: list[str] | None = None
+        if self.path.exists() and self.path.stat().st_size > 0:
+            with self.path.open(newline="") as f:
+                self.fieldnames = next(csv.reader(f), None)
+
+    def write(self, row: dict[str, Any]) -> None:
+        new = self.fieldnames is None
+        if new:
+            self.fieldnames = list(row)
+        with self.path.open("a", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=self.fieldnames, extrasaction="ignore")
+            if new:
+                writer.writeheader()
+            writer.writerow({k: _fmt(v) for k, v in row.items()})
+            f.flush()
+            os.fsync(f.fileno())
+
+    def truncate(self, column: str, last: float) -> int:
+        """Keeps only the rows whose ``column`` is at most ``last``; returns how many remain."""
+        if self.fieldnames is None:
+            return 0
+        with self.path.open(newline="") as f:
+            rows = [r for r in csv.DictReader(f) if float(r[column]) <= last]
+        tmp = self.path.with_suffix(".tmp")
+        with tmp.open("w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=self.fieldnames)
+            writer.writeheader()
+            writer.writerows(rows)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, self.path)
+        return len(rows)
+
+
+def _fmt(value: Any) -> Any:
+    if isinstance(value, torch.Tensor):
+        value = value.item()
+    if isinstance(value, float):
+        return f"{value:.6g}"
+    return value
+
+
+def rng_state() -> dict[str, Any]:
+    return {
+        "torch": torch.get_rng_state(),
+        "numpy": np.random.get_state(),
+        "python": random.getstate(),
+    }
+
+
+def set_rng_state(state: dict[str, Any]) -> None:
+    torch.set_rng_state(state["torch"])
+    np.random.set_state(state["numpy"])
+    random.setstate(state["python"])
+
+
+def save_checkpoint(path: str | Path, state: dict[str, Any]) -> None:
+    """Writes ``state`` atomically: temporary file, fsync, rename.
+
+    A crash at any moment leaves either the previous checkpoint or the new one,
+    never a torn file.
+    """
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    with tmp.open("wb") as f:
+        torch.save(state, f)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    dir_fd = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(dir_fd)
+    finally:
+        os.close(dir_fd)
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint that cannot be read or does not fit the configured run."""
+
+
+def load_checkpoint(path: str | Path) -> dict[str, Any]:
+    path = Path(path)
+    if not path.exists():
+        raise CheckpointError(f"no checkpoint at {path}: nothing to resume from.")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as err:  # torch raises many kinds on a damaged file
+        raise CheckpointError(f"checkpoint {path} is unreadable ({type(err).__name__}: {err}).")
+    if not isinstance(state, dict) or "frames" not in state:
+        raise CheckpointError(f"checkpoint {path} is not a torchrl_ue recipe checkpoint.")
+    return state
