@@ -1,0 +1,91 @@
+"""End-to-end runs of recipes/ppo_ue.py on the smoke experiment (MuJoCo Walker2d-v5)."""
+
+from __future__ import annotations
+
+import csv
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+RECIPE = ROOT / "recipes" / "ppo_ue.py"
+
+
+def run_recipe(run_dir: Path, *overrides: str, check: bool = True) -> subprocess.CompletedProcess:
+    cmd = [sys.executable, str(RECIPE), "experiment=smoke", f"hydra.run.dir={run_dir}", *overrides]
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    if check and proc.returncode != 0:
+        raise AssertionError(f"recipe failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
+    return proc
+
+
+def read_csv(path: Path) -> list[dict[str, str]]:
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.mark.parametrize("loss", ["clip_ppo", "klpen_ppo", "a2c", "reinforce"])
+def test_smoke_run_writes_all_outputs(tmp_path, loss):
+    run_recipe(tmp_path, f"loss={loss}")
+    metrics = read_csv(tmp_path / "metrics.csv")
+    assert [int(r["iteration"]) for r in metrics] == [1, 2, 3, 4]
+    assert [int(r["frames"]) for r in metrics] == [256, 512, 768, 1024]
+    for column in ("train_return", "train_episodes", "uncertainty", "tau", "posterior_uncertainty",
+                   "explore_fraction", "ratio_median", "fps", "wall_time"):
+        assert column in metrics[0], column
+    loss_columns = [c for c in metrics[0] if c.startswith("loss_")]
+    assert loss_columns
+    for row in metrics:
+        assert all(math.isfinite(float(row[c])) for c in loss_columns)
+        assert float(row["uncertainty"]) == 0.96
+        assert 0.0 <= float(row["posterior_uncertainty"]) <= 1.0
+    # DESIGN rule 6: batch 0 is plain PPO, the gate engages from the second threshold on
+    assert float(metrics[0]["tau"]) == 0.0 and float(metrics[0]["posterior_uncertainty"]) == 1.0
+    assert float(metrics[2]["tau"]) > 0.0
+    assert float(metrics[1]["next_tau"]) == float(metrics[2]["tau"])
+
+    tests = read_csv(tmp_path / "test.csv")
+    assert [int(r["frames"]) for r in tests] == [512, 1024]
+    assert all(int(r["test_episodes"]) == 2 and int(r["horizon"]) == 64 for r in tests)
+    assert all(float(r["test_return_mean"]) > 0 for r in tests)  # Walker2d pays 1 per healthy step
+
+    config = yaml.safe_load((tmp_path / "config.yaml").read_text())
+    assert config["loss"]["name"] == loss and config["env"]["name"] == "Walker2d-v5"
+    state = torch.load(tmp_path / "checkpoint.pt", weights_only=False)
+    assert state["frames"] == 1024 and state["iteration"] == 4
+    assert int(state["scheduler"]["k"]) == 4
+    assert (tmp_path / "logs").is_dir()  # the TorchRL logger's own output
+
+
+def test_resume_continues_the_run_and_appends(tmp_path):
+    run_recipe(tmp_path, "collector.total_frames=512", "policy.annealing_frames=1024")
+    first = torch.load(tmp_path / "checkpoint.pt", weights_only=False)
+    run_recipe(tmp_path, "collector.total_frames=1024", "policy.annealing_frames=1024", "resume=true")
+    metrics = read_csv(tmp_path / "metrics.csv")
+    assert [int(r["iteration"]) for r in metrics] == [1, 2, 3, 4]
+    assert [int(r["frames"]) for r in metrics] == [256, 512, 768, 1024]
+    # the resumed batch was gated with the threshold the checkpoint held
+    assert float(metrics[2]["tau"]) == pytest.approx(first["gate"]["tau"].item(), rel=1e-5)
+    assert [int(r["frames"]) for r in read_csv(tmp_path / "test.csv")] == [512, 1024]
+    state = torch.load(tmp_path / "checkpoint.pt", weights_only=False)
+    assert int(state["scheduler"]["k"]) == 4 and state["frames"] == 1024
+
+
+def test_refuses_to_overwrite_an_existing_run(tmp_path):
+    run_recipe(tmp_path, "collector.total_frames=256", "eval.interval=256", "checkpoint.interval=256")
+    before = (tmp_path / "metrics.csv").read_text()
+    proc = run_recipe(tmp_path, "collector.total_frames=256", check=False)
+    assert proc.returncode != 0 and "resume=true" in proc.stderr
+    assert (tmp_path / "metrics.csv").read_text() == before
+
+
+def test_pendulum_with_learned_std_and_tanh_normal(tmp_path):
+    run_recipe(tmp_path, "env=pendulum", "policy.std=learned", "policy.distribution=tanh_normal")
+    metrics = read_csv(tmp_path / "metrics.csv")
+    assert len(metrics) == 4
+    assert all(math.isfinite(float(r["loss_objective"])) for r in metrics)
