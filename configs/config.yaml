@@ -5,6 +5,7 @@ defaults:
   - logger: csv
   - _self_
   - experiment: paper
+  - override hydra/job_logging: stdout   # no log file: a rejected config leaves no trace
 
 seed: 0
 resume: false          # true: continue the run in hydra.run.dir from its last checkpoint
@@ -58,5 +59,6 @@ hydra:
   sweep:
     dir: multirun/${env.name}/${now:%Y-%m-%d_%H-%M-%S}
     subdir: u${ue.uncertainty}_seed${seed}
+  output_subdir: null   # the recipe saves the resolved config.yaml itself, after validation
   job:
     chdir: false

@@ -21,13 +21,13 @@ import hydra
 import torch
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
-from tensordict import TensorDict
 from torchrl.collectors import Collector
 from torchrl.objectives.value import GAE
 from torchrl.record.loggers import get_logger
 from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from config_checks import ConfigError, validate  # noqa: E402
 from factories import (  # noqa: E402
     evaluate,
     make_actor,
@@ -38,8 +38,8 @@ from factories import (  # noqa: E402
     scale_schedule,
 )
 from run_io import (  # noqa: E402
-    CSVTable,
     CheckpointError,
+    CSVTable,
     load_checkpoint,
     rng_state,
     save_checkpoint,
@@ -48,15 +48,30 @@ from run_io import (  # noqa: E402
 
 from torchrl_ue import ThresholdScheduler, UncertaintyGate  # noqa: E402
 
+CONFIGS = str(Path(__file__).resolve().parents[1] / "configs")
 CHECKPOINT = "checkpoint.pt"
 DIAGNOSTICS = ("kl_approx", "clip_fraction", "entropy")
 
 
-@hydra.main(config_path="../configs", config_name="config", version_base="1.3")
+def fail(message, run_dir: Path, status: int = 2) -> None:
+    """One line on stderr and an exit status; removes the run dir if Hydra just made it empty."""
+    if run_dir.is_dir() and not any(run_dir.iterdir()):
+        run_dir.rmdir()
+    print(message, file=sys.stderr)
+    sys.exit(status)
+
+
+@hydra.main(config_path=CONFIGS, config_name="config", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     run_dir = Path(HydraConfig.get().runtime.output_dir)
-    if not cfg.resume and (run_dir / CHECKPOINT).exists():
-        sys.exit(f"error: {run_dir} already holds a run; pass resume=true to continue it.")
+    try:
+        validate(cfg)
+        if not cfg.resume and (run_dir / CHECKPOINT).exists():
+            raise ConfigError("resume", False, f"{run_dir} already holds a run; pass resume=true")
+        if cfg.resume and not (run_dir / CHECKPOINT).exists():
+            raise ConfigError("resume", True, f"{run_dir} holds no {CHECKPOINT} to resume from")
+    except ConfigError as err:
+        fail(err, run_dir)
     torch.set_num_threads(int(cfg.threads))
     torch.manual_seed(cfg.seed)
     OmegaConf.save(cfg, run_dir / "config.yaml", resolve=True)
@@ -71,7 +86,9 @@ def main(cfg: DictConfig) -> None:
     std_schedule = scale_schedule(actor)  # None when the std is learned
     gate = UncertaintyGate(actor, eps=cfg.ue.eps)
     scheduler = ThresholdScheduler(gate, uncertainty=cfg.ue.uncertainty)
-    loss_module = make_loss(cfg.loss, actor, critic)  # the bare actor: the gate stays on the collector
+    loss_module = make_loss(
+        cfg.loss, actor, critic
+    )  # the bare actor: the gate stays on the collector
     advantage = GAE(
         gamma=cfg.advantage.gamma,
         lmbda=cfg.advantage.lmbda,
@@ -79,6 +96,9 @@ def main(cfg: DictConfig) -> None:
         average_gae=False,
     )
     optim = torch.optim.Adam(loss_module.parameters(), lr=cfg.optim.lr, eps=cfg.optim.adam_eps)
+    # Clipped per network: one global norm would let the critic's (unnormalised-return) gradient
+    # shrink the actor's step.
+    clip_groups = [list(actor.parameters()), list(critic.parameters())]
 
     # ---- resume -------------------------------------------------------------------------
     frames, iteration, wall_before = 0, 0, 0.0
@@ -95,7 +115,7 @@ def main(cfg: DictConfig) -> None:
             if obs_norm is not None:
                 obs_norm.load_state_dict(state["obs_norm"])
         except (CheckpointError, KeyError, RuntimeError) as err:
-            sys.exit(f"error: cannot resume from {run_dir / CHECKPOINT}: {err}")
+            fail(f"error: cannot resume from {run_dir / CHECKPOINT}: {err}", run_dir)
         frames, iteration, wall_before = state["frames"], state["iteration"], state["wall_time"]
         next_eval, next_ckpt = state["next_eval"], state["next_ckpt"]
         metrics.truncate("iteration", iteration)
@@ -156,7 +176,9 @@ def main(cfg: DictConfig) -> None:
         }
         tests.write(row)
         logger.log_scalar("test_return", row["test_return_mean"], step=frames)
-        bar.write(f"frames {frames}: test return {row['test_return_mean']:.1f} ± {row['test_return_std']:.1f}")
+        bar.write(
+            f"frames {frames}: test return {row['test_return_mean']:.1f} ± {row['test_return_std']:.1f}"
+        )
 
     # ---- training loop ------------------------------------------------------------------
     bar = tqdm(total=total, initial=frames, unit="frames", dynamic_ncols=True)
@@ -183,7 +205,8 @@ def main(cfg: DictConfig) -> None:
                 total_loss = sum(v for k, v in terms.items() if k.startswith("loss_"))
                 optim.zero_grad()
                 total_loss.backward()
-                torch.nn.utils.clip_grad_norm_(loss_module.parameters(), cfg.optim.max_grad_norm)
+                for params in clip_groups:
+                    torch.nn.utils.clip_grad_norm_(params, cfg.optim.max_grad_norm)
                 optim.step()
                 for key, value in terms.items():
                     if key.startswith("loss_") or key in DIAGNOSTICS:
@@ -218,7 +241,9 @@ def main(cfg: DictConfig) -> None:
                 logger.log_scalar(key, value, step=frames)
         bar.update(data.numel())
         bar.set_postfix(
-            fps=f"{row['fps']:.0f}", ret=f"{row['train_return']:.1f}", pu=f"{row['posterior_uncertainty']:.3f}"
+            fps=f"{row['fps']:.0f}",
+            ret=f"{row['train_return']:.1f}",
+            pu=f"{row['posterior_uncertainty']:.3f}",
         )
 
         finished = frames >= total

@@ -109,7 +109,9 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     try:
         state = torch.load(path, map_location="cpu", weights_only=False)
     except Exception as err:  # torch raises many kinds on a damaged file
-        raise CheckpointError(f"checkpoint {path} is unreadable ({type(err).__name__}: {err}).")
+        raise CheckpointError(
+            f"checkpoint {path} is unreadable ({type(err).__name__}: {err})."
+        ) from None
     if not isinstance(state, dict) or "frames" not in state:
         raise CheckpointError(f"checkpoint {path} is not a torchrl_ue recipe checkpoint.")
     return state

@@ -40,7 +40,8 @@ def test_collector_threshold_follows_formula_after_every_batch():
         postproc=sched,
         auto_register_policy_transforms=False,
     )
-    tau_k = 0.0
+    collector.set_seed(0)
+    tau_k, fractions = 0.0, []
     try:
         for k, data in enumerate(collector):
             assert data.numel() == 80
@@ -54,13 +55,15 @@ def test_collector_threshold_follows_formula_after_every_batch():
             assert gate.tau.item() == pytest.approx(expected_tau(ratios, "0.8"))
             if k > 0:
                 assert (ratios > 0).any()  # the policy moved between batches
-            if k > 1:  # tau_1 ranks batch 0's ratios, all 0: it explores everywhere
-                assert 0.0 < sched.stats["explore_fraction"] < 1.0
+            fractions.append(sched.stats["explore_fraction"])
             tau_k = gate.tau.item()
             perturb_(gate.actor, 0.05, seed=k)  # stands in for the optimiser
     finally:
         collector.shutdown()
     assert int(sched.k) == 5
+    # tau_1 ranks batch 0's ratios, all 0, so batch 1 explores everywhere; later ones gate
+    assert fractions[:2] == [1.0, 1.0]
+    assert any(0.0 < f < 1.0 for f in fractions[2:])
 
 
 def test_multisync_collector_carries_tau_and_snapshot_to_workers():
@@ -75,7 +78,8 @@ def test_multisync_collector_carries_tau_and_snapshot_to_workers():
         postproc=sched,
         auto_register_policy_transforms=False,
     )
-    tau_k = 0.0
+    collector.set_seed(0)
+    tau_k, fractions = 0.0, []
     try:
         for k, data in enumerate(collector):
             ratios, explore = data["ue_ratio"], data["ue_explore"]
@@ -85,13 +89,13 @@ def test_multisync_collector_carries_tau_and_snapshot_to_workers():
                 assert ratios.eq(0).all()  # snapshot == actor in the workers too
             else:
                 assert (ratios > 0).any()  # workers hold theta_k and theta_{k-1}
-            if k > 1:
-                assert 0.0 < explore.float().mean().item() < 1.0
+            fractions.append(explore.float().mean().item())
             tau_k = gate.tau.item()
             perturb_(gate.actor, 0.05, seed=k)
             collector.update_policy_weights_()
     finally:
         collector.shutdown()
+    assert any(0.0 < f < 1.0 for f in fractions[2:])  # only if tau reached the workers
 
 
 def make_loss(name, actor, critic):

@@ -35,8 +35,17 @@ def test_smoke_run_writes_all_outputs(tmp_path, loss):
     metrics = read_csv(tmp_path / "metrics.csv")
     assert [int(r["iteration"]) for r in metrics] == [1, 2, 3, 4]
     assert [int(r["frames"]) for r in metrics] == [256, 512, 768, 1024]
-    for column in ("train_return", "train_episodes", "uncertainty", "tau", "posterior_uncertainty",
-                   "explore_fraction", "ratio_median", "fps", "wall_time"):
+    for column in (
+        "train_return",
+        "train_episodes",
+        "uncertainty",
+        "tau",
+        "posterior_uncertainty",
+        "explore_fraction",
+        "ratio_median",
+        "fps",
+        "wall_time",
+    ):
         assert column in metrics[0], column
     loss_columns = [c for c in metrics[0] if c.startswith("loss_")]
     assert loss_columns
@@ -65,7 +74,9 @@ def test_smoke_run_writes_all_outputs(tmp_path, loss):
 def test_resume_continues_the_run_and_appends(tmp_path):
     run_recipe(tmp_path, "collector.total_frames=512", "policy.annealing_frames=1024")
     first = torch.load(tmp_path / "checkpoint.pt", weights_only=False)
-    run_recipe(tmp_path, "collector.total_frames=1024", "policy.annealing_frames=1024", "resume=true")
+    run_recipe(
+        tmp_path, "collector.total_frames=1024", "policy.annealing_frames=1024", "resume=true"
+    )
     metrics = read_csv(tmp_path / "metrics.csv")
     assert [int(r["iteration"]) for r in metrics] == [1, 2, 3, 4]
     assert [int(r["frames"]) for r in metrics] == [256, 512, 768, 1024]
@@ -77,7 +88,9 @@ def test_resume_continues_the_run_and_appends(tmp_path):
 
 
 def test_refuses_to_overwrite_an_existing_run(tmp_path):
-    run_recipe(tmp_path, "collector.total_frames=256", "eval.interval=256", "checkpoint.interval=256")
+    run_recipe(
+        tmp_path, "collector.total_frames=256", "eval.interval=256", "checkpoint.interval=256"
+    )
     before = (tmp_path / "metrics.csv").read_text()
     proc = run_recipe(tmp_path, "collector.total_frames=256", check=False)
     assert proc.returncode != 0 and "resume=true" in proc.stderr

@@ -1,0 +1,158 @@
+"""Validation of the recipe's config before any work, with one-line errors.
+
+Every check names the key, the value it got and what is allowed, so that a typo
+in a sweep of dozens of runs is caught at once.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import numbers
+from collections.abc import Callable
+from typing import Any
+
+from factories import ACTIVATIONS, LOSSES
+from omegaconf import DictConfig, ListConfig
+
+LOGGER_PACKAGES = {"csv": None, "tensorboard": "tensorboard", "wandb": "wandb", "mlflow": "mlflow"}
+
+
+class ConfigError(ValueError):
+    """A config value outside what the recipe accepts."""
+
+    def __init__(self, key: str, value: Any, allowed: str) -> None:
+        super().__init__(f"config error: {key}={value!r} is invalid: {allowed}")
+        self.key, self.value, self.allowed = key, value, allowed
+
+
+def _get(cfg: DictConfig, key: str) -> Any:
+    node: Any = cfg
+    for part in key.split("."):
+        if not isinstance(node, DictConfig) or part not in node:
+            raise ConfigError(key, None, "the key is missing")
+        node = node[part]
+    return node
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, numbers.Integral) and not isinstance(v, bool)
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, numbers.Real) and not isinstance(v, bool)
+
+
+def _check(cfg, key: str, ok: Callable[[Any], bool], allowed: str) -> Any:
+    value = _get(cfg, key)
+    if not ok(value):
+        raise ConfigError(key, value, allowed)
+    return value
+
+
+def _positive_int(cfg, key):
+    return _check(cfg, key, lambda v: _is_int(v) and v >= 1, "a positive integer")
+
+
+def _positive_number(cfg, key):
+    return _check(cfg, key, lambda v: _is_number(v) and v > 0, "a positive number")
+
+
+def _boolean(cfg, key):
+    return _check(cfg, key, lambda v: isinstance(v, bool), "true or false")
+
+
+def _choice(cfg, key, choices):
+    return _check(cfg, key, lambda v: v in choices, f"one of {', '.join(choices)}")
+
+
+def _hidden(cfg, key):
+    return _check(
+        cfg,
+        key,
+        lambda v: isinstance(v, ListConfig | list) and all(_is_int(x) and x >= 1 for x in v),
+        "a list of positive integers, e.g. [64, 64]",
+    )
+
+
+def known_env_ids() -> set[str]:
+    import gymnasium as gym
+
+    return set(gym.envs.registry)
+
+
+def validate(cfg: DictConfig) -> None:
+    """Raises :class:`ConfigError` for the first value the recipe cannot run with."""
+    _check(cfg, "seed", lambda v: _is_int(v) and v >= 0, "a non-negative integer")
+    _boolean(cfg, "resume")
+    _positive_int(cfg, "threads")
+
+    name = _check(cfg, "env.name", lambda v: isinstance(v, str) and v != "", "a gymnasium env id")
+    if name not in known_env_ids():
+        raise ConfigError("env.name", name, "a registered gymnasium env id, e.g. Walker2d-v5")
+    num_envs = _positive_int(cfg, "env.num_envs")
+    _positive_int(cfg, "env.max_episode_steps")
+    _boolean(cfg, "env.normalize_obs")
+
+    fpb = _positive_int(cfg, "collector.frames_per_batch")
+    if fpb % num_envs:
+        raise ConfigError(
+            "collector.frames_per_batch", fpb, f"a multiple of env.num_envs ({num_envs})"
+        )
+    _check(
+        cfg,
+        "collector.total_frames",
+        lambda v: _is_int(v) and v >= fpb,
+        f"an integer at least collector.frames_per_batch ({fpb})",
+    )
+
+    _check(cfg, "ue.uncertainty", lambda v: _is_number(v) and 0 <= v <= 1, "a number in [0, 1]")
+    _positive_number(cfg, "ue.eps")
+
+    _hidden(cfg, "policy.hidden")
+    _choice(cfg, "policy.activation", tuple(ACTIVATIONS))
+    _choice(cfg, "policy.distribution", ("normal", "tanh_normal"))
+    _choice(cfg, "policy.std", ("scheduled", "learned"))
+    _check(cfg, "policy.log_std_init", _is_number, "a number")
+    _check(cfg, "policy.log_std_end", _is_number, "a number")
+    _positive_int(cfg, "policy.annealing_frames")
+    _positive_number(cfg, "policy.head_gain")
+    _hidden(cfg, "critic.hidden")
+    _choice(cfg, "critic.activation", tuple(ACTIVATIONS))
+
+    _positive_number(cfg, "optim.lr")
+    _boolean(cfg, "optim.anneal_lr")
+    _positive_number(cfg, "optim.adam_eps")
+    _positive_int(cfg, "optim.epochs")
+    _check(
+        cfg,
+        "optim.minibatch_size",
+        lambda v: _is_int(v) and 1 <= v <= fpb,
+        f"an integer in [1, collector.frames_per_batch = {fpb}]",
+    )
+    _positive_number(cfg, "optim.max_grad_norm")
+    _check(cfg, "advantage.gamma", lambda v: _is_number(v) and 0 < v <= 1, "a number in (0, 1]")
+    _check(cfg, "advantage.lmbda", lambda v: _is_number(v) and 0 <= v <= 1, "a number in [0, 1]")
+
+    loss = _choice(cfg, "loss.name", LOSSES)
+    if loss in ("clip_ppo",):
+        _check(
+            cfg, "loss.clip_epsilon", lambda v: _is_number(v) and 0 < v < 1, "a number in (0, 1)"
+        )
+    if loss == "klpen_ppo":
+        _positive_number(cfg, "loss.dtarg")
+        _positive_number(cfg, "loss.beta")
+    for key in ("loss.critic_coeff", "loss.entropy_coeff"):
+        if loss != "reinforce":
+            _check(cfg, key, lambda v: _is_number(v) and v >= 0, "a non-negative number")
+
+    _positive_int(cfg, "eval.episodes")
+    _positive_int(cfg, "eval.max_steps")
+    _positive_int(cfg, "eval.interval")
+    _positive_int(cfg, "checkpoint.interval")
+
+    backend = _choice(cfg, "logger.backend", tuple(LOGGER_PACKAGES))
+    package = LOGGER_PACKAGES[backend]
+    if package and importlib.util.find_spec(package) is None:
+        raise ConfigError(
+            "logger.backend", backend, f"needs the {package!r} package: pip install {package}"
+        )

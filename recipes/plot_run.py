@@ -1,0 +1,67 @@
+"""Learning curve of one run: training return, test return and posterior uncertainty vs frames.
+
+python recipes/plot_run.py RUN_DIR            # writes RUN_DIR/learning_curve.png
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import pandas as pd  # noqa: E402
+
+
+def plot_run(run_dir: Path, out: Path | None = None) -> Path:
+    metrics = pd.read_csv(run_dir / "metrics.csv")
+    tests = pd.read_csv(run_dir / "test.csv") if (run_dir / "test.csv").exists() else None
+    out = out or run_dir / "learning_curve.png"
+    fig, (ax, ax_pu) = plt.subplots(
+        2, 1, figsize=(7, 5.5), sharex=True, gridspec_kw={"height_ratios": [3, 1]}
+    )
+    ax.plot(metrics.frames, metrics.train_return, lw=1, alpha=0.4, color="C0")
+    smooth = metrics.train_return.rolling(10, min_periods=1).mean()
+    ax.plot(metrics.frames, smooth, color="C0", label="training return (horizon from config)")
+    if tests is not None and len(tests):
+        ax.errorbar(
+            tests.frames,
+            tests.test_return_mean,
+            yerr=tests.test_return_std,
+            fmt="o-",
+            color="C3",
+            capsize=3,
+            label=f"test return, deterministic (horizon {int(tests.horizon.iloc[-1])})",
+        )
+    ax.set_ylabel("episode return")
+    ax.legend(loc="upper left")
+    ax.grid(alpha=0.3)
+    ax_pu.plot(metrics.frames, metrics.posterior_uncertainty, color="C2", lw=1, label="PU")
+    ax_pu.plot(metrics.frames, metrics.uncertainty, color="k", lw=1, ls="--", label="U")
+    ax_pu.set_ylabel("uncertainty")
+    ax_pu.set_xlabel("frames")
+    ax_pu.set_ylim(-0.02, 1.02)
+    ax_pu.legend(loc="lower right")
+    ax_pu.grid(alpha=0.3)
+    fig.suptitle(f"{run_dir.name}")
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("run_dir", type=Path)
+    parser.add_argument("--out", type=Path, default=None)
+    args = parser.parse_args(argv)
+    if not (args.run_dir / "metrics.csv").exists():
+        sys.exit(f"error: {args.run_dir} has no metrics.csv")
+    print(plot_run(args.run_dir, args.out))
+
+
+if __name__ == "__main__":
+    main()

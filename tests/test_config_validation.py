@@ -1,0 +1,112 @@
+"""Bad configurations are refused at start: one line naming the key, exit status 2, no trace."""
+
+from __future__ import annotations
+
+import contextlib
+import importlib.util
+import io
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+RECIPE = ROOT / "recipes" / "ppo_ue.py"
+
+BAD_CONFIGS = [
+    # (overrides, text the one-line message must contain)
+    (["ue.uncertainty=1.5"], "ue.uncertainty=1.5 is invalid: a number in [0, 1]"),
+    (["ue.uncertainty=-0.1"], "ue.uncertainty=-0.1"),
+    (["ue.uncertainty=high"], "ue.uncertainty='high'"),
+    (["collector.total_frames=0"], "collector.total_frames=0"),
+    (
+        ["collector.frames_per_batch=-256"],
+        "collector.frames_per_batch=-256 is invalid: a positive integer",
+    ),
+    (["env.num_envs=3"], "a multiple of env.num_envs (3)"),
+    (["collector.total_frames=100"], "at least collector.frames_per_batch (256)"),
+    (
+        ["env.name=Walker2d-v99"],
+        "env.name='Walker2d-v99' is invalid: a registered gymnasium env id",
+    ),
+    (["loss.name=ppo2"], "loss.name='ppo2' is invalid: one of clip_ppo, klpen_ppo, a2c, reinforce"),
+    (["env.num_envs=0"], "env.num_envs=0 is invalid: a positive integer"),
+    (["env.max_episode_steps=2.5"], "env.max_episode_steps=2.5"),
+    (["optim.lr=0"], "optim.lr=0 is invalid: a positive number"),
+    (["optim.epochs=0"], "optim.epochs=0"),
+    (
+        ["optim.minibatch_size=1000"],
+        "optim.minibatch_size=1000 is invalid: an integer in [1, collector.frames_per_batch = 256]",
+    ),
+    (["eval.episodes=0"], "eval.episodes=0"),
+    (["eval.max_steps=-1"], "eval.max_steps=-1"),
+    (["eval.interval=0"], "eval.interval=0"),
+    (["checkpoint.interval=0"], "checkpoint.interval=0"),
+    (["seed=-1"], "seed=-1 is invalid: a non-negative integer"),
+    (["resume=maybe"], "resume='maybe' is invalid: true or false"),
+    (["advantage.gamma=1.5"], "advantage.gamma=1.5"),
+    (["policy.std=fixed"], "policy.std='fixed' is invalid: one of scheduled, learned"),
+    (["loss.clip_epsilon=0"], "loss.clip_epsilon=0"),
+    (["logger.backend=neptune"], "logger.backend='neptune' is invalid: one of csv"),
+    (["resume=true"], "holds no checkpoint.pt to resume from"),
+]
+
+
+def run(run_dir: Path, overrides: list[str]) -> subprocess.CompletedProcess:
+    cmd = [sys.executable, str(RECIPE), "experiment=smoke", f"hydra.run.dir={run_dir}", *overrides]
+    return subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120)
+
+
+@pytest.fixture(scope="module")
+def recipe():
+    """The recipe module, imported once: the table runs its Hydra app in-process (fast)."""
+    spec = importlib.util.spec_from_file_location("ppo_ue_recipe", RECIPE)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def run_in_process(recipe, run_dir: Path, overrides: list[str]) -> tuple[int, str]:
+    argv = sys.argv
+    sys.argv = [str(RECIPE), "experiment=smoke", f"hydra.run.dir={run_dir}", *overrides]
+    stderr = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(stderr), pytest.raises(SystemExit) as exit_info:
+            recipe.main()
+    finally:
+        sys.argv = argv
+    return exit_info.value.code, stderr.getvalue()
+
+
+@pytest.mark.parametrize(
+    "overrides, message", BAD_CONFIGS, ids=[" ".join(o) for o, _ in BAD_CONFIGS]
+)
+def test_bad_config_is_refused_with_one_line(recipe, tmp_path, overrides, message):
+    run_dir = tmp_path / "run"
+    code, stderr = run_in_process(recipe, run_dir, overrides)
+    assert code == 2, stderr
+    lines = [line for line in stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and message in lines[0], stderr
+    assert not run_dir.exists()  # nothing created
+
+
+def test_bad_config_from_the_command_line_exits_2_without_traceback(tmp_path):
+    run_dir = tmp_path / "run"
+    proc = run(run_dir, ["ue.uncertainty=2"])
+    assert proc.returncode == 2
+    assert proc.stderr.strip() == "config error: ue.uncertainty=2 is invalid: a number in [0, 1]"
+    assert not run_dir.exists()
+
+
+def test_bad_config_leaves_an_existing_run_untouched(tmp_path):
+    run_dir = tmp_path / "run"
+    ok = run(
+        run_dir, ["collector.total_frames=256", "eval.interval=256", "checkpoint.interval=256"]
+    )
+    assert ok.returncode == 0, ok.stderr[-2000:]
+    before = {p.name: p.read_bytes() for p in run_dir.iterdir() if p.is_file()}
+    proc = run(run_dir, ["resume=true", "optim.lr=-1"])
+    assert proc.returncode == 2 and "optim.lr=-1" in proc.stderr
+    after = {p.name: p.read_bytes() for p in run_dir.iterdir() if p.is_file()}
+    assert after == before
