@@ -9,11 +9,14 @@ defaults:
 
 seed: 0
 resume: false          # true: continue the run in hydra.run.dir from its last checkpoint
-threads: 1             # torch.set_num_threads; 1 suits small MLPs on 2 cores
+threads:               # torch.set_num_threads per phase (measured: benchmarks/, docs/performance.md)
+  collect: 1           # small per-step forwards: extra threads only cost
+  train: 2             # full-batch epochs: both cores help
 
 collector:
   frames_per_batch: 2048     # T_u, the update interval
   total_frames: 1_000_000    # T
+  workers: 2                 # 1: Collector in-process; >1: MultiSyncCollector, one vector env each
 
 ue:
   uncertainty: 0.96          # U; 1.0 is plain PPO

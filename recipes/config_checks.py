@@ -11,8 +11,9 @@ import numbers
 from collections.abc import Callable
 from typing import Any
 
-from factories import ACTIVATIONS, LOSSES
 from omegaconf import DictConfig, ListConfig
+
+from factories import ACTIVATIONS, LOSSES
 
 LOGGER_PACKAGES = {"csv": None, "tensorboard": "tensorboard", "wandb": "wandb", "mlflow": "mlflow"}
 
@@ -84,7 +85,8 @@ def validate(cfg: DictConfig) -> None:
     """Raises :class:`ConfigError` for the first value the recipe cannot run with."""
     _check(cfg, "seed", lambda v: _is_int(v) and v >= 0, "a non-negative integer")
     _boolean(cfg, "resume")
-    _positive_int(cfg, "threads")
+    _positive_int(cfg, "threads.collect")
+    _positive_int(cfg, "threads.train")
 
     name = _check(cfg, "env.name", lambda v: isinstance(v, str) and v != "", "a gymnasium env id")
     if name not in known_env_ids():
@@ -93,10 +95,13 @@ def validate(cfg: DictConfig) -> None:
     _positive_int(cfg, "env.max_episode_steps")
     _boolean(cfg, "env.normalize_obs")
 
+    workers = _positive_int(cfg, "collector.workers")
     fpb = _positive_int(cfg, "collector.frames_per_batch")
-    if fpb % num_envs:
+    if fpb % (num_envs * workers):
         raise ConfigError(
-            "collector.frames_per_batch", fpb, f"a multiple of env.num_envs ({num_envs})"
+            "collector.frames_per_batch",
+            fpb,
+            f"a multiple of env.num_envs x collector.workers ({num_envs} x {workers})",
         )
     _check(
         cfg,

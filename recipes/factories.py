@@ -7,12 +7,14 @@ algorithm; each function here builds one thing from its slice of the config.
 from __future__ import annotations
 
 import math
+from functools import partial
 
 import gymnasium as gym
 import torch
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
 from tensordict.nn import AddStateIndependentNormalScale, TensorDictModule
 from torch import nn
+from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.envs import (
     Compose,
     DoubleToFloat,
@@ -20,12 +22,12 @@ from torchrl.envs import (
     RewardSum,
     StepCounter,
     TransformedEnv,
-    VecNormV2,
 )
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import A2CLoss, ClipPPOLoss, KLPENPPOLoss, ReinforceLoss
 
+from normalization import RunningObsNorm
 from torchrl_ue import AnnealedNormalScale
 
 LOSSES = ("clip_ppo", "klpen_ppo", "a2c", "reinforce")
@@ -34,12 +36,7 @@ ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU}
 
 # --------------------------------------------------------------------------- environments
 def make_env(
-    name: str,
-    num_envs: int,
-    max_episode_steps: int,
-    *,
-    seed: int | None = None,
-    obs_norm: nn.Module | None = None,
+    name: str, num_envs: int, max_episode_steps: int, *, seed: int | None = None
 ) -> TransformedEnv:
     """``num_envs`` copies of a gymnasium env in one in-process vector env.
 
@@ -52,24 +49,46 @@ def make_env(
         num_envs: number of sub-environments.
         max_episode_steps: horizon; episodes are truncated there.
         seed: seeds sub-env ``i`` with ``seed + i``.
-        obs_norm: an observation-normalising transform (a ``VecNormV2`` for
-            training, its frozen ``ObservationNorm`` for evaluation), or ``None``.
+
+    Observation normalisation, when configured, lives in the models
+    (:class:`normalization.RunningObsNorm`), not in the env.
     """
     venv = SyncVectorEnv(
-        [lambda: gym.make(name, max_episode_steps=max_episode_steps) for _ in range(num_envs)],
+        [
+            lambda: gym.make(name, max_episode_steps=max_episode_steps, disable_env_checker=True)
+            for _ in range(num_envs)
+        ],
         autoreset_mode=AutoresetMode.DISABLED,
     )
-    transforms = [obs_norm] if obs_norm is not None else []
-    transforms += [DoubleToFloat(), StepCounter(), RewardSum()]
-    env = TransformedEnv(GymWrapper(venv), Compose(*transforms))
+    env = TransformedEnv(GymWrapper(venv), Compose(DoubleToFloat(), StepCounter(), RewardSum()))
     if seed is not None:
         env.set_seed(seed)
     return env
 
 
-def make_obs_norm() -> VecNormV2:
-    """Running observation normalisation for the training env."""
-    return VecNormV2(in_keys=["observation"], decay=0.99999, eps=1e-8, reduce_batch_dims=True)
+def make_collector(env_cfg, collector_cfg, policy, *, total_frames: int, postproc, seed: int):
+    """A ``Collector`` over one vector env, or a ``MultiSyncCollector`` over
+    ``collector.workers`` processes, each with its own ``env.num_envs`` vector env.
+
+    With several workers the policy runs in each worker on a copy;
+    ``update_policy_weights_()`` after each update carries the weights, the
+    gate's threshold and snapshot, and the normalisation statistics to them.
+    """
+    make = partial(make_env, env_cfg.name, env_cfg.num_envs, env_cfg.max_episode_steps)
+    kwargs = {
+        "frames_per_batch": collector_cfg.frames_per_batch,
+        "total_frames": total_frames,
+        "postproc": postproc,
+        "auto_register_policy_transforms": False,
+    }
+    workers = int(collector_cfg.workers)
+    if workers == 1:
+        # seeded at construction too: the Collector resets its env before set_seed runs
+        collector = Collector(partial(make, seed=seed), policy, **kwargs)
+    else:
+        collector = MultiSyncCollector([make] * workers, policy, num_sub_threads=1, **kwargs)
+    collector.set_seed(seed)
+    return collector
 
 
 # --------------------------------------------------------------------------- models
@@ -89,7 +108,16 @@ def _mlp(in_features: int, out_features: int, hidden, activation: str, head_gain
     return net
 
 
-def make_actor(policy_cfg, env) -> ProbabilisticActor:
+def make_obs_norm(env) -> RunningObsNorm:
+    """One normaliser, to be shared by actor and critic."""
+    return RunningObsNorm(env.observation_spec["observation"].shape[-1])
+
+
+def _with_norm(obs_norm: nn.Module | None, *modules: nn.Module) -> nn.Sequential:
+    return nn.Sequential(*([obs_norm] if obs_norm is not None else []), *modules)
+
+
+def make_actor(policy_cfg, env, obs_norm: RunningObsNorm | None = None) -> ProbabilisticActor:
     """Gaussian actor with the paper's annealed std or a learned state-independent std."""
     obs_dim = env.observation_spec["observation"].shape[-1]
     action_spec = env.full_action_spec_unbatched["action"]
@@ -112,7 +140,7 @@ def make_actor(policy_cfg, env) -> ProbabilisticActor:
         dist_class, dist_kwargs = IndependentNormal, {}
     return ProbabilisticActor(
         TensorDictModule(
-            nn.Sequential(loc_net, scale), in_keys=["observation"], out_keys=["loc", "scale"]
+            _with_norm(obs_norm, loc_net, scale), in_keys=["observation"], out_keys=["loc", "scale"]
         ),
         in_keys=["loc", "scale"],
         spec=action_spec,
@@ -128,10 +156,10 @@ def scale_schedule(actor: ProbabilisticActor) -> AnnealedNormalScale | None:
     return next((m for m in actor.modules() if isinstance(m, AnnealedNormalScale)), None)
 
 
-def make_critic(critic_cfg, env) -> ValueOperator:
+def make_critic(critic_cfg, env, obs_norm: RunningObsNorm | None = None) -> ValueOperator:
     obs_dim = env.observation_spec["observation"].shape[-1]
     net = _mlp(obs_dim, 1, critic_cfg.hidden, critic_cfg.activation, head_gain=1.0)
-    return ValueOperator(net, in_keys=["observation"])
+    return ValueOperator(_with_norm(obs_norm, net), in_keys=["observation"])
 
 
 def make_loss(loss_cfg, actor, critic):

@@ -21,7 +21,6 @@ import hydra
 import torch
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
-from torchrl.collectors import Collector
 from torchrl.objectives.value import GAE
 from torchrl.record.loggers import get_logger
 from tqdm import tqdm
@@ -31,6 +30,7 @@ from config_checks import ConfigError, validate  # noqa: E402
 from factories import (  # noqa: E402
     evaluate,
     make_actor,
+    make_collector,
     make_critic,
     make_env,
     make_loss,
@@ -45,7 +45,6 @@ from run_io import (  # noqa: E402
     save_checkpoint,
     set_rng_state,
 )
-
 from torchrl_ue import ThresholdScheduler, UncertaintyGate  # noqa: E402
 
 CONFIGS = str(Path(__file__).resolve().parents[1] / "configs")
@@ -72,17 +71,16 @@ def main(cfg: DictConfig) -> None:
             raise ConfigError("resume", True, f"{run_dir} holds no {CHECKPOINT} to resume from")
     except ConfigError as err:
         fail(err, run_dir)
-    torch.set_num_threads(int(cfg.threads))
+    torch.set_num_threads(cfg.threads.train)
     torch.manual_seed(cfg.seed)
     OmegaConf.save(cfg, run_dir / "config.yaml", resolve=True)
 
-    # ---- environment, models, gate, loss ------------------------------------------------
-    obs_norm = make_obs_norm() if cfg.env.normalize_obs else None
-    env = make_env(
-        cfg.env.name, cfg.env.num_envs, cfg.env.max_episode_steps, seed=cfg.seed, obs_norm=obs_norm
-    )
-    actor = make_actor(cfg.policy, env)
-    critic = make_critic(cfg.critic, env)
+    # ---- models, gate, loss -------------------------------------------------------------
+    spec_env = make_env(cfg.env.name, 1, cfg.env.max_episode_steps)  # for the specs only
+    obs_norm = make_obs_norm(spec_env) if cfg.env.normalize_obs else None  # shared, in the models
+    actor = make_actor(cfg.policy, spec_env, obs_norm)
+    critic = make_critic(cfg.critic, spec_env, obs_norm)
+    spec_env.close()
     std_schedule = scale_schedule(actor)  # None when the std is learned
     gate = UncertaintyGate(actor, eps=cfg.ue.eps)
     scheduler = ThresholdScheduler(gate, uncertainty=cfg.ue.uncertainty)
@@ -112,8 +110,6 @@ def main(cfg: DictConfig) -> None:
             loss_module.load_state_dict(state["loss"])
             scheduler.load_state_dict(state["scheduler"])
             optim.load_state_dict(state["optim"])
-            if obs_norm is not None:
-                obs_norm.load_state_dict(state["obs_norm"])
         except (CheckpointError, KeyError, RuntimeError) as err:
             fail(f"error: cannot resume from {run_dir / CHECKPOINT}: {err}", run_dir)
         frames, iteration, wall_before = state["frames"], state["iteration"], state["wall_time"]
@@ -128,13 +124,13 @@ def main(cfg: DictConfig) -> None:
     )
 
     total = int(cfg.collector.total_frames)
-    collector = Collector(
-        env,
+    collector = make_collector(
+        cfg.env,
+        cfg.collector,
         gate,
-        frames_per_batch=cfg.collector.frames_per_batch,
         total_frames=total - frames,
         postproc=scheduler,  # PU_k, tau_{k+1} and the snapshot, before the update
-        auto_register_policy_transforms=False,
+        seed=cfg.seed + iteration,  # a resumed run does not replay the same env seeds
     )
 
     def checkpoint() -> None:
@@ -151,7 +147,6 @@ def main(cfg: DictConfig) -> None:
                 "loss": loss_module.state_dict(),
                 "scheduler": scheduler.state_dict(),
                 "optim": optim.state_dict(),
-                "obs_norm": obs_norm.state_dict() if obs_norm is not None else None,
                 "rng": rng_state(),
                 "config": OmegaConf.to_container(cfg, resolve=True),
             },
@@ -163,7 +158,6 @@ def main(cfg: DictConfig) -> None:
             cfg.eval.episodes,
             cfg.eval.max_steps,
             seed=cfg.seed + 1_000_003,  # the same test episodes at every evaluation
-            obs_norm=obs_norm.to_observation_norm() if obs_norm is not None else None,
         )
         returns = evaluate(eval_env, gate, cfg.eval.max_steps)  # the gate is transparent here
         eval_env.close()
@@ -184,7 +178,9 @@ def main(cfg: DictConfig) -> None:
     bar = tqdm(total=total, initial=frames, unit="frames", dynamic_ncols=True)
     start = time.perf_counter()
     tick = start
+    torch.set_num_threads(cfg.threads.collect)
     for data in collector:
+        torch.set_num_threads(cfg.threads.train)
         iteration += 1
         frames += data.numel()
         done = data["next", "done"].squeeze(-1)
@@ -214,6 +210,9 @@ def main(cfg: DictConfig) -> None:
                 steps += 1
         if std_schedule is not None:
             std_schedule.step(data.numel())
+        if obs_norm is not None:  # after the epochs: the loss saw the batch's own statistics
+            obs_norm.update_(data["observation"])
+        collector.update_policy_weights_()  # to the workers: weights, tau, snapshot, statistics
 
         now = time.perf_counter()
         stats = scheduler.stats
@@ -255,9 +254,9 @@ def main(cfg: DictConfig) -> None:
             while next_ckpt <= frames:
                 next_ckpt += cfg.checkpoint.interval
             checkpoint()
+        torch.set_num_threads(cfg.threads.collect)
     bar.close()
     collector.shutdown()
-    env.close()
 
 
 if __name__ == "__main__":

@@ -24,7 +24,7 @@ BAD_CONFIGS = [
         ["collector.frames_per_batch=-256"],
         "collector.frames_per_batch=-256 is invalid: a positive integer",
     ),
-    (["env.num_envs=3"], "a multiple of env.num_envs (3)"),
+    (["env.num_envs=3"], "a multiple of env.num_envs x collector.workers (3 x 1)"),
     (["collector.total_frames=100"], "at least collector.frames_per_batch (256)"),
     (
         ["env.name=Walker2d-v99"],

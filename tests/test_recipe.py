@@ -97,8 +97,36 @@ def test_refuses_to_overwrite_an_existing_run(tmp_path):
     assert (tmp_path / "metrics.csv").read_text() == before
 
 
+def test_two_collector_workers_with_shared_normalisation(tmp_path):
+    run_recipe(tmp_path, "collector.workers=2")
+    metrics = read_csv(tmp_path / "metrics.csv")
+    assert [int(r["frames"]) for r in metrics] == [256, 512, 768, 1024]
+    # workers gated with the trainer's threshold: the explore fraction is the PU it reports
+    for row in metrics:
+        assert float(row["explore_fraction"]) == pytest.approx(float(row["posterior_uncertainty"]))
+    assert float(metrics[2]["posterior_uncertainty"]) < 1.0
+    state = torch.load(tmp_path / "checkpoint.pt", weights_only=False)
+    actor_count = [v for k, v in state["gate"].items() if k.endswith("count") and "prev" not in k]
+    critic_count = [v for k, v in state["critic"].items() if k.endswith("count")]
+    assert actor_count[0].item() == critic_count[0].item() == 1024  # one shared normaliser
+
+
 def test_pendulum_with_learned_std_and_tanh_normal(tmp_path):
     run_recipe(tmp_path, "env=pendulum", "policy.std=learned", "policy.distribution=tanh_normal")
     metrics = read_csv(tmp_path / "metrics.csv")
     assert len(metrics) == 4
     assert all(math.isfinite(float(r["loss_objective"])) for r in metrics)
+
+
+def test_same_seed_gives_identical_csvs(tmp_path):
+    time_columns = {"fps", "wall_time"}
+    tables = []
+    for name in ("a", "b"):
+        run_recipe(tmp_path / name)
+        metrics = [
+            {k: v for k, v in row.items() if k not in time_columns}
+            for row in read_csv(tmp_path / name / "metrics.csv")
+        ]
+        tables.append((metrics, read_csv(tmp_path / name / "test.csv")))
+    assert tables[0] == tables[1]
+    assert len(tables[0][0]) == 4 and len(tables[0][1]) == 2

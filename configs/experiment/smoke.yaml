@@ -6,6 +6,7 @@ env:
 collector:
   frames_per_batch: 256
   total_frames: 1024
+  workers: 1
 optim:
   epochs: 2
   minibatch_size: 128
