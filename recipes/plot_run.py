@@ -14,18 +14,22 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import pandas as pd  # noqa: E402
+from omegaconf import OmegaConf  # noqa: E402
 
 
 def plot_run(run_dir: Path, out: Path | None = None) -> Path:
     metrics = pd.read_csv(run_dir / "metrics.csv")
     tests = pd.read_csv(run_dir / "test.csv") if (run_dir / "test.csv").exists() else None
     out = out or run_dir / "learning_curve.png"
+    horizon = "from config"
+    if (run_dir / "config.yaml").exists():
+        horizon = str(OmegaConf.load(run_dir / "config.yaml").env.max_episode_steps)
     fig, (ax, ax_pu) = plt.subplots(
         2, 1, figsize=(7, 5.5), sharex=True, gridspec_kw={"height_ratios": [3, 1]}
     )
     ax.plot(metrics.frames, metrics.train_return, lw=1, alpha=0.4, color="C0")
     smooth = metrics.train_return.rolling(10, min_periods=1).mean()
-    ax.plot(metrics.frames, smooth, color="C0", label="training return (horizon from config)")
+    ax.plot(metrics.frames, smooth, color="C0", label=f"training return, 10-iteration mean (horizon {horizon})")
     if tests is not None and len(tests):
         ax.errorbar(
             tests.frames,

@@ -1,0 +1,191 @@
+"""End-to-end training throughput: the PPO-UE recipe against Stable-Baselines3 PPO and raw stepping.
+
+    python benchmarks/throughput.py                         # 100k frames, 3 repeats
+    python benchmarks/throughput.py --frames 4096 --repeats 1 --markdown /tmp/perf.md
+
+Contenders run in fresh processes, alternating, ``--repeats`` times each:
+
+- ``recipe U=0.96``: ``recipes/ppo_ue.py experiment=paper`` (Walker2d-v5), U = 0.96;
+- ``recipe U=1.0``: the same with U = 1.0 (the gate still computes ratios; it gates nothing);
+- ``SB3 PPO n_envs=1`` / ``n_envs=8``: Stable-Baselines3 PPO on the same update settings
+  (2,048 frames per update, 80 epochs, full batch, clip 0.2); needs ``pip install -e ".[bench]"``;
+- ``raw stepping``: gymnasium ``SyncVectorEnv`` with random actions, no learning (the ceiling).
+
+frames/s counts only the training loop (not imports, not the final evaluation);
+peak memory is the largest summed resident set of the contender's process tree.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+PAGE = os.sysconf("SC_PAGE_SIZE")
+
+
+def tree_rss(root: int) -> int:
+    """Resident bytes of ``root`` and all its descendants."""
+    parents: dict[int, int] = {}
+    rss: dict[int, int] = {}
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+            with open(f"/proc/{entry}/statm") as f:
+                rss[int(entry)] = int(f.read().split()[1]) * PAGE
+            parents[int(entry)] = int(fields[1])
+        except (OSError, IndexError, ValueError):
+            continue
+    tree, frontier = {root}, [root]
+    while frontier:
+        pid = frontier.pop()
+        for child, parent in parents.items():
+            if parent == pid and child not in tree:
+                tree.add(child)
+                frontier.append(child)
+    return sum(rss.get(pid, 0) for pid in tree)
+
+
+def run_measured(cmd: list[str]) -> tuple[subprocess.CompletedProcess, int]:
+    """Runs ``cmd``, polling the memory of its process tree; returns the result and peak RSS."""
+    with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
+        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=out, stderr=err, text=True)
+        peak = 0
+        while proc.poll() is None:
+            peak = max(peak, tree_rss(proc.pid))
+            time.sleep(0.2)
+        out.seek(0)
+        err.seek(0)
+        result = subprocess.CompletedProcess(cmd, proc.returncode, out.read(), err.read())
+    if result.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed:\n{result.stderr[-3000:]}")
+    return result, peak
+
+
+def recipe(uncertainty: float, frames: int, workdir: Path, tag: str) -> tuple[float, int]:
+    run_dir = workdir / tag
+    cmd = [
+        sys.executable, "recipes/ppo_ue.py", "experiment=paper", f"ue.uncertainty={uncertainty}",
+        f"collector.total_frames={frames}", "eval.episodes=1", "eval.max_steps=1",
+        f"eval.interval={10**9}", f"checkpoint.interval={10**9}", f"hydra.run.dir={run_dir}",
+    ]  # fmt: skip
+    _, peak = run_measured(cmd)
+    last = (run_dir / "metrics.csv").read_text().strip().splitlines()
+    header, row = last[0].split(","), last[-1].split(",")
+    values = dict(zip(header, row, strict=True))
+    return int(values["frames"]) / float(values["wall_time"]), peak
+
+
+def contender(which: str, frames: int, n_envs: int) -> tuple[float, int]:
+    cmd = [sys.executable, "benchmarks/contenders.py", which, f"--frames={frames}", f"--n-envs={n_envs}"]
+    result, peak = run_measured(cmd)
+    data = json.loads(result.stdout.strip().splitlines()[-1])
+    return data["frames"] / data["seconds"], peak
+
+
+def machine() -> str:
+    cpu = "unknown CPU"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    import torch
+
+    return f"{os.cpu_count()} cores ({cpu}), Python {platform.python_version()}, torch {torch.__version__}"
+
+
+def commit() -> str:
+    try:
+        return subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True
+        ).stdout.strip() or "unknown"
+    except OSError:
+        return "unknown"
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=100_000)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--raw-envs", type=int, default=16)
+    parser.add_argument("--markdown", type=Path, default=None, help="also write the report here")
+    args = parser.parse_args(argv)
+
+    contenders = {
+        "recipe U=0.96": lambda wd, i: recipe(0.96, args.frames, wd, f"u096_{i}"),
+        "recipe U=1.0": lambda wd, i: recipe(1.0, args.frames, wd, f"u100_{i}"),
+    }
+    skipped = []
+    if importlib.util.find_spec("stable_baselines3") is not None:
+        contenders["SB3 PPO n_envs=1"] = lambda wd, i: contender("sb3", args.frames, 1)
+        contenders["SB3 PPO n_envs=8"] = lambda wd, i: contender("sb3", args.frames, 8)
+    else:
+        skipped.append('SB3 PPO (not installed: pip install -e ".[bench]")')
+    contenders[f"raw stepping x{args.raw_envs}"] = lambda wd, i: contender(
+        "raw", args.frames, args.raw_envs
+    )
+
+    fps: dict[str, list[float]] = {name: [] for name in contenders}
+    peaks: dict[str, int] = dict.fromkeys(contenders, 0)
+    with tempfile.TemporaryDirectory() as workdir:
+        for i in range(args.repeats):  # alternate: each round runs every contender once
+            for name, run in contenders.items():
+                value, peak = run(Path(workdir), i)
+                fps[name].append(value)
+                peaks[name] = max(peaks[name], peak)
+                print(f"round {i + 1}/{args.repeats} {name}: {value:.0f} frames/s", file=sys.stderr)
+
+    med = {name: statistics.median(v) for name, v in fps.items()}
+    lines = [
+        "| contender | frames/s median | min | max | peak RSS (MiB) |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    for name, values in fps.items():
+        lines.append(
+            f"| {name} | {med[name]:.0f} | {min(values):.0f} | {max(values):.0f} "
+            f"| {peaks[name] / 2**20:.0f} |"
+        )
+    ours = med["recipe U=0.96"]
+    ratios = [("recipe U=0.96 / recipe U=1.0", ours / med["recipe U=1.0"], 0.95)]
+    sb3 = [name for name in med if name.startswith("SB3")]
+    if sb3:
+        best = max(sb3, key=med.get)
+        ratios.append((f"recipe U=0.96 / {best} (the better SB3)", ours / med[best], 2.0))
+    raw = next(name for name in med if name.startswith("raw"))
+    ratios.append((f"recipe U=0.96 / {raw}", ours / med[raw], 0.5))
+    lines += ["", "| ratio | value | target |", "|---|---:|---:|"]
+    lines += [f"| {name} | {value:.2f} | ≥ {target} |" for name, value, target in ratios]
+    lines.append("")
+    lines.append(f"1M frames of `experiment=paper` at the median rate: {1e6 / ours / 60:.1f} min (target ≤ 5).")
+    for name in skipped:
+        lines.append(f"Skipped: {name}.")
+    table = "\n".join(lines)
+    print(table)
+    if args.markdown:
+        command = "python benchmarks/throughput.py " + " ".join(argv if argv is not None else sys.argv[1:])
+        header = (
+            f"Command: `{command.strip()}`  \n"
+            f"Commit: `{commit()}`  \n"
+            f"Machine: {machine()}  \n"
+            f"Frames per contender run: {args.frames}, repeats: {args.repeats}\n\n"
+        )
+        args.markdown.write_text(header + table + "\n")
+
+
+if __name__ == "__main__":
+    main()

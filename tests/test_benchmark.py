@@ -1,0 +1,21 @@
+"""The throughput benchmark runs end to end and produces its table (no timing asserted)."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_throughput_benchmark_produces_the_table(tmp_path):
+    out = tmp_path / "perf.md"
+    cmd = [sys.executable, "benchmarks/throughput.py", "--frames", "2048", "--repeats", "1",
+           "--raw-envs", "4", "--markdown", str(out)]  # fmt: skip
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    for row in ("| recipe U=0.96 |", "| recipe U=1.0 |", "| raw stepping x4 |"):
+        assert row in proc.stdout
+    assert "recipe U=0.96 / recipe U=1.0" in proc.stdout
+    report = out.read_text()
+    assert report.startswith("Command: `python benchmarks/throughput.py")
+    assert "Machine:" in report and "| contender |" in report
