@@ -59,7 +59,11 @@ def sb3_ppo(frames: int, n_envs: int, horizon: int) -> dict:
     start = time.perf_counter()
     model.learn(total_timesteps=frames)
     seconds = time.perf_counter() - start
-    return {"frames": int(model.num_timesteps), "seconds": seconds, "threads": torch.get_num_threads()}
+    return {
+        "frames": int(model.num_timesteps),
+        "seconds": seconds,
+        "threads": torch.get_num_threads(),
+    }
 
 
 def main() -> None:

@@ -89,7 +89,13 @@ def recipe(uncertainty: float, frames: int, workdir: Path, tag: str) -> tuple[fl
 
 
 def contender(which: str, frames: int, n_envs: int) -> tuple[float, int]:
-    cmd = [sys.executable, "benchmarks/contenders.py", which, f"--frames={frames}", f"--n-envs={n_envs}"]
+    cmd = [
+        sys.executable,
+        "benchmarks/contenders.py",
+        which,
+        f"--frames={frames}",
+        f"--n-envs={n_envs}",
+    ]
     result, peak = run_measured(cmd)
     data = json.loads(result.stdout.strip().splitlines()[-1])
     return data["frames"] / data["seconds"], peak
@@ -111,9 +117,12 @@ def machine() -> str:
 
 def commit() -> str:
     try:
-        return subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True
-        ).stdout.strip() or "unknown"
+        return (
+            subprocess.run(
+                ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True
+            ).stdout.strip()
+            or "unknown"
+        )
     except OSError:
         return "unknown"
 
@@ -171,13 +180,17 @@ def main(argv: list[str] | None = None) -> None:
     lines += ["", "| ratio | value | target |", "|---|---:|---:|"]
     lines += [f"| {name} | {value:.2f} | ≥ {target} |" for name, value, target in ratios]
     lines.append("")
-    lines.append(f"1M frames of `experiment=paper` at the median rate: {1e6 / ours / 60:.1f} min (target ≤ 5).")
+    lines.append(
+        f"1M frames of `experiment=paper` at the median rate: {1e6 / ours / 60:.1f} min (target ≤ 5)."
+    )
     for name in skipped:
         lines.append(f"Skipped: {name}.")
     table = "\n".join(lines)
     print(table)
     if args.markdown:
-        command = "python benchmarks/throughput.py " + " ".join(argv if argv is not None else sys.argv[1:])
+        command = "python benchmarks/throughput.py " + " ".join(
+            argv if argv is not None else sys.argv[1:]
+        )
         header = (
             f"Command: `{command.strip()}`  \n"
             f"Commit: `{commit()}`  \n"

@@ -29,7 +29,12 @@ def plot_run(run_dir: Path, out: Path | None = None) -> Path:
     )
     ax.plot(metrics.frames, metrics.train_return, lw=1, alpha=0.4, color="C0")
     smooth = metrics.train_return.rolling(10, min_periods=1).mean()
-    ax.plot(metrics.frames, smooth, color="C0", label=f"training return, 10-iteration mean (horizon {horizon})")
+    ax.plot(
+        metrics.frames,
+        smooth,
+        color="C0",
+        label=f"training return, 10-iteration mean (horizon {horizon})",
+    )
     if tests is not None and len(tests):
         ax.errorbar(
             tests.frames,

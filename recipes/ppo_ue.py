@@ -37,9 +37,11 @@ from factories import (  # noqa: E402
     make_obs_norm,
     scale_schedule,
 )
+from guards import NonFiniteError, require_finite  # noqa: E402
 from run_io import (  # noqa: E402
     CheckpointError,
     CSVTable,
+    check_compatible,
     load_checkpoint,
     rng_state,
     save_checkpoint,
@@ -71,6 +73,13 @@ def main(cfg: DictConfig) -> None:
             raise ConfigError("resume", True, f"{run_dir} holds no {CHECKPOINT} to resume from")
     except ConfigError as err:
         fail(err, run_dir)
+    state = None
+    if cfg.resume:  # read and vet the checkpoint before anything in the run dir changes
+        try:
+            state = load_checkpoint(run_dir / CHECKPOINT)
+            check_compatible(state.get("config", {}), OmegaConf.to_container(cfg, resolve=True))
+        except CheckpointError as err:
+            fail(f"error: cannot resume from {run_dir / CHECKPOINT}: {err}", run_dir)
     torch.set_num_threads(cfg.threads.train)
     torch.manual_seed(cfg.seed)
     OmegaConf.save(cfg, run_dir / "config.yaml", resolve=True)
@@ -84,9 +93,8 @@ def main(cfg: DictConfig) -> None:
     std_schedule = scale_schedule(actor)  # None when the std is learned
     gate = UncertaintyGate(actor, eps=cfg.ue.eps)
     scheduler = ThresholdScheduler(gate, uncertainty=cfg.ue.uncertainty)
-    loss_module = make_loss(
-        cfg.loss, actor, critic
-    )  # the bare actor: the gate stays on the collector
+    # the loss gets the bare actor: the gate stays on the collector
+    loss_module = make_loss(cfg.loss, actor, critic)
     advantage = GAE(
         gamma=cfg.advantage.gamma,
         lmbda=cfg.advantage.lmbda,
@@ -102,15 +110,17 @@ def main(cfg: DictConfig) -> None:
     frames, iteration, wall_before = 0, 0, 0.0
     next_eval, next_ckpt = cfg.eval.interval, cfg.checkpoint.interval
     metrics, tests = CSVTable(run_dir / "metrics.csv"), CSVTable(run_dir / "test.csv")
-    if cfg.resume:
+    if state is None:  # a fresh run: drop CSVs left by a run killed before its first checkpoint
+        metrics.clear()
+        tests.clear()
+    else:
         try:
-            state = load_checkpoint(run_dir / CHECKPOINT)
             gate.load_state_dict(state["gate"])
             critic.load_state_dict(state["critic"])
             loss_module.load_state_dict(state["loss"])
             scheduler.load_state_dict(state["scheduler"])
             optim.load_state_dict(state["optim"])
-        except (CheckpointError, KeyError, RuntimeError) as err:
+        except (KeyError, RuntimeError, ValueError) as err:
             fail(f"error: cannot resume from {run_dir / CHECKPOINT}: {err}", run_dir)
         frames, iteration, wall_before = state["frames"], state["iteration"], state["wall_time"]
         next_eval, next_ckpt = state["next_eval"], state["next_ckpt"]
@@ -123,13 +133,24 @@ def main(cfg: DictConfig) -> None:
         experiment_name=cfg.logger.project,
     )
 
+    def guarded_schedule(batch):
+        """The collector's postproc: stop at a non-finite value, then the scheduler
+        (PU_k, tau_{k+1} from the batch's ratios, snapshot of theta_k) before the update."""
+        for name, key in (
+            ("observations", "observation"),
+            ("rewards", ("next", "reward")),
+            ("action distance ratios", gate.ratio_key),
+        ):
+            require_finite(iteration + 1, name, batch[key])
+        return scheduler(batch)
+
     total = int(cfg.collector.total_frames)
     collector = make_collector(
         cfg.env,
         cfg.collector,
         gate,
         total_frames=total - frames,
-        postproc=scheduler,  # PU_k, tau_{k+1} and the snapshot, before the update
+        postproc=guarded_schedule,
         seed=cfg.seed + iteration,  # a resumed run does not replay the same env seeds
     )
 
@@ -178,85 +199,90 @@ def main(cfg: DictConfig) -> None:
     bar = tqdm(total=total, initial=frames, unit="frames", dynamic_ncols=True)
     start = time.perf_counter()
     tick = start
-    torch.set_num_threads(cfg.threads.collect)
-    for data in collector:
-        torch.set_num_threads(cfg.threads.train)
-        iteration += 1
-        frames += data.numel()
-        done = data["next", "done"].squeeze(-1)
-        episode_returns = data["next", "episode_reward"].squeeze(-1)[done]
-
-        if cfg.optim.anneal_lr:
-            for group in optim.param_groups:
-                group["lr"] = cfg.optim.lr * (1 - (frames - data.numel()) / total)
-
-        with torch.no_grad():
-            advantage(data)
-        flat = data.reshape(-1)
-        sums: dict[str, float] = {}
-        steps = 0
-        for _ in range(cfg.optim.epochs):
-            for idx in torch.randperm(flat.numel()).split(cfg.optim.minibatch_size):
-                terms = loss_module(flat[idx])
-                total_loss = sum(v for k, v in terms.items() if k.startswith("loss_"))
-                optim.zero_grad()
-                total_loss.backward()
-                for params in clip_groups:
-                    torch.nn.utils.clip_grad_norm_(params, cfg.optim.max_grad_norm)
-                optim.step()
-                for key, value in terms.items():
-                    if key.startswith("loss_") or key in DIAGNOSTICS:
-                        sums[key] = sums.get(key, 0.0) + value.detach().mean().item()
-                steps += 1
-        if std_schedule is not None:
-            std_schedule.step(data.numel())
-        if obs_norm is not None:  # after the epochs: the loss saw the batch's own statistics
-            obs_norm.update_(data["observation"])
-        collector.update_policy_weights_()  # to the workers: weights, tau, snapshot, statistics
-
-        now = time.perf_counter()
-        stats = scheduler.stats
-        row = {
-            "iteration": iteration,
-            "frames": frames,
-            "train_return": episode_returns.mean().item() if done.any() else math.nan,
-            "train_episodes": int(done.sum()),
-            "uncertainty": stats["uncertainty"],
-            "tau": stats["tau"],
-            "next_tau": stats["next_tau"],
-            "posterior_uncertainty": stats["posterior_uncertainty"],
-            "explore_fraction": stats["explore_fraction"],
-            "ratio_median": stats["ratio_median"],
-            "ratio_q90": stats["ratio_q90"],
-            **{key: value / steps for key, value in sorted(sums.items())},
-            "lr": optim.param_groups[0]["lr"],
-            "fps": data.numel() / (now - tick),
-            "wall_time": wall_before + now - start,
-        }
-        tick = now
-        metrics.write(row)
-        for key, value in row.items():
-            if key not in ("iteration", "frames"):
-                logger.log_scalar(key, value, step=frames)
-        bar.update(data.numel())
-        bar.set_postfix(
-            fps=f"{row['fps']:.0f}",
-            ret=f"{row['train_return']:.1f}",
-            pu=f"{row['posterior_uncertainty']:.3f}",
-        )
-
-        finished = frames >= total
-        if frames >= next_eval or finished:
-            run_evaluation()
-            while next_eval <= frames:
-                next_eval += cfg.eval.interval
-        if frames >= next_ckpt or finished:
-            while next_ckpt <= frames:
-                next_ckpt += cfg.checkpoint.interval
-            checkpoint()
+    try:
         torch.set_num_threads(cfg.threads.collect)
-    bar.close()
-    collector.shutdown()
+        for data in collector:
+            torch.set_num_threads(cfg.threads.train)
+            iteration += 1
+            frames += data.numel()
+            done = data["next", "done"].squeeze(-1)
+            episode_returns = data["next", "episode_reward"].squeeze(-1)[done]
+
+            if cfg.optim.anneal_lr:
+                for group in optim.param_groups:
+                    group["lr"] = cfg.optim.lr * (1 - (frames - data.numel()) / total)
+
+            with torch.no_grad():
+                advantage(data)
+            flat = data.reshape(-1)
+            sums: dict[str, float] = {}
+            steps = 0
+            for _ in range(cfg.optim.epochs):
+                for idx in torch.randperm(flat.numel()).split(cfg.optim.minibatch_size):
+                    terms = loss_module(flat[idx])
+                    total_loss = sum(v for k, v in terms.items() if k.startswith("loss_"))
+                    require_finite(iteration, "loss", total_loss.detach())
+                    optim.zero_grad()
+                    total_loss.backward()
+                    for params in clip_groups:
+                        torch.nn.utils.clip_grad_norm_(params, cfg.optim.max_grad_norm)
+                    optim.step()
+                    for key, value in terms.items():
+                        if key.startswith("loss_") or key in DIAGNOSTICS:
+                            sums[key] = sums.get(key, 0.0) + value.detach().mean().item()
+                    steps += 1
+            if std_schedule is not None:
+                std_schedule.step(data.numel())
+            if obs_norm is not None:  # after the epochs: the loss saw the batch's own statistics
+                obs_norm.update_(data["observation"])
+            collector.update_policy_weights_()  # to the workers: weights, tau, snapshot, statistics
+
+            now = time.perf_counter()
+            stats = scheduler.stats
+            row = {
+                "iteration": iteration,
+                "frames": frames,
+                "train_return": episode_returns.mean().item() if done.any() else math.nan,
+                "train_episodes": int(done.sum()),
+                "uncertainty": stats["uncertainty"],
+                "tau": stats["tau"],
+                "next_tau": stats["next_tau"],
+                "posterior_uncertainty": stats["posterior_uncertainty"],
+                "explore_fraction": stats["explore_fraction"],
+                "ratio_median": stats["ratio_median"],
+                "ratio_q90": stats["ratio_q90"],
+                **{key: value / steps for key, value in sorted(sums.items())},
+                "lr": optim.param_groups[0]["lr"],
+                "fps": data.numel() / (now - tick),
+                "wall_time": wall_before + now - start,
+            }
+            tick = now
+            metrics.write(row)
+            for key, value in row.items():
+                if key not in ("iteration", "frames"):
+                    logger.log_scalar(key, value, step=frames)
+            bar.update(data.numel())
+            bar.set_postfix(
+                fps=f"{row['fps']:.0f}",
+                ret=f"{row['train_return']:.1f}",
+                pu=f"{row['posterior_uncertainty']:.3f}",
+            )
+
+            finished = frames >= total
+            if frames >= next_eval or finished:
+                run_evaluation()
+                while next_eval <= frames:
+                    next_eval += cfg.eval.interval
+            if frames >= next_ckpt or finished:
+                while next_ckpt <= frames:
+                    next_ckpt += cfg.checkpoint.interval
+                checkpoint()
+            torch.set_num_threads(cfg.threads.collect)
+    except NonFiniteError as err:
+        fail(err, run_dir, status=3)
+    finally:
+        bar.close()
+        collector.shutdown()
 
 
 if __name__ == "__main__":

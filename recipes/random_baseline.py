@@ -1,6 +1,6 @@
 """Test return of a uniformly random policy, evaluated exactly as the recipe evaluates.
 
-    python recipes/random_baseline.py --env Walker2d-v5 --episodes 100 --max-steps 2048
+python recipes/random_baseline.py --env Walker2d-v5 --episodes 100 --max-steps 2048
 """
 
 from __future__ import annotations

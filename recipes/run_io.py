@@ -39,12 +39,17 @@ class CSVTable:
             f.flush()
             os.fsync(f.fileno())
 
+    def clear(self) -> None:
+        """Removes the file: a fresh run starts its table anew."""
+        self.path.unlink(missing_ok=True)
+        self.fieldnames = None
+
     def truncate(self, column: str, last: float) -> int:
         """Keeps only the rows whose ``column`` is at most ``last``; returns how many remain."""
         if self.fieldnames is None:
             return 0
         with self.path.open(newline="") as f:
-            rows = [r for r in csv.DictReader(f) if float(r[column]) <= last]
+            rows = [r for r in csv.DictReader(f) if _complete(r) and float(r[column]) <= last]
         tmp = self.path.with_suffix(".tmp")
         with tmp.open("w", newline="") as f:
             writer = csv.DictWriter(f, fieldnames=self.fieldnames)
@@ -54,6 +59,11 @@ class CSVTable:
             os.fsync(f.fileno())
         os.replace(tmp, self.path)
         return len(rows)
+
+
+def _complete(row: dict[str, str | None]) -> bool:
+    """False for a row torn by a crash mid-write (missing or unparsable fields)."""
+    return None not in row and all(v is not None and v != "" for v in row.values())
 
 
 def _fmt(value: Any) -> Any:
@@ -100,6 +110,41 @@ def save_checkpoint(path: str | Path, state: dict[str, Any]) -> None:
 
 class CheckpointError(RuntimeError):
     """A checkpoint that cannot be read or does not fit the configured run."""
+
+
+# Config keys a checkpoint must agree with: they fix the shapes of what it holds.
+STRUCTURAL_KEYS = (
+    "env.name",
+    "env.num_envs",
+    "env.normalize_obs",
+    "collector.frames_per_batch",
+    "collector.workers",
+    "policy.hidden",
+    "policy.activation",
+    "policy.distribution",
+    "policy.std",
+    "critic.hidden",
+    "critic.activation",
+    "loss.name",
+)
+
+
+def check_compatible(saved: dict[str, Any], current: dict[str, Any]) -> None:
+    """Raises :class:`CheckpointError` naming the first structural key that differs."""
+    for key in STRUCTURAL_KEYS:
+        a, b = _lookup(saved, key), _lookup(current, key)
+        if a != b:
+            raise CheckpointError(
+                f"the checkpoint was written with {key}={a!r}, this run has {key}={b!r}"
+            )
+
+
+def _lookup(tree: dict[str, Any], key: str) -> Any:
+    for part in key.split("."):
+        if not isinstance(tree, dict) or part not in tree:
+            return None
+        tree = tree[part]
+    return tree
 
 
 def load_checkpoint(path: str | Path) -> dict[str, Any]:

@@ -2,17 +2,9 @@
 
 from __future__ import annotations
 
-import contextlib
-import importlib.util
-import io
-import subprocess
-import sys
-from pathlib import Path
-
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-RECIPE = ROOT / "recipes" / "ppo_ue.py"
+from tests.recipe_helpers import recipe_module, run_in_process, run_recipe  # noqa: F401
 
 BAD_CONFIGS = [
     # (overrides, text the one-line message must contain)
@@ -53,38 +45,12 @@ BAD_CONFIGS = [
 ]
 
 
-def run(run_dir: Path, overrides: list[str]) -> subprocess.CompletedProcess:
-    cmd = [sys.executable, str(RECIPE), "experiment=smoke", f"hydra.run.dir={run_dir}", *overrides]
-    return subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120)
-
-
-@pytest.fixture(scope="module")
-def recipe():
-    """The recipe module, imported once: the table runs its Hydra app in-process (fast)."""
-    spec = importlib.util.spec_from_file_location("ppo_ue_recipe", RECIPE)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-def run_in_process(recipe, run_dir: Path, overrides: list[str]) -> tuple[int, str]:
-    argv = sys.argv
-    sys.argv = [str(RECIPE), "experiment=smoke", f"hydra.run.dir={run_dir}", *overrides]
-    stderr = io.StringIO()
-    try:
-        with contextlib.redirect_stderr(stderr), pytest.raises(SystemExit) as exit_info:
-            recipe.main()
-    finally:
-        sys.argv = argv
-    return exit_info.value.code, stderr.getvalue()
-
-
 @pytest.mark.parametrize(
     "overrides, message", BAD_CONFIGS, ids=[" ".join(o) for o, _ in BAD_CONFIGS]
 )
-def test_bad_config_is_refused_with_one_line(recipe, tmp_path, overrides, message):
+def test_bad_config_is_refused_with_one_line(recipe_module, tmp_path, overrides, message):  # noqa: F811
     run_dir = tmp_path / "run"
-    code, stderr = run_in_process(recipe, run_dir, overrides)
+    code, stderr = run_in_process(recipe_module, run_dir, *overrides)
     assert code == 2, stderr
     lines = [line for line in stderr.splitlines() if line.strip()]
     assert len(lines) == 1 and message in lines[0], stderr
@@ -93,7 +59,7 @@ def test_bad_config_is_refused_with_one_line(recipe, tmp_path, overrides, messag
 
 def test_bad_config_from_the_command_line_exits_2_without_traceback(tmp_path):
     run_dir = tmp_path / "run"
-    proc = run(run_dir, ["ue.uncertainty=2"])
+    proc = run_recipe(run_dir, "ue.uncertainty=2", check=False)
     assert proc.returncode == 2
     assert proc.stderr.strip() == "config error: ue.uncertainty=2 is invalid: a number in [0, 1]"
     assert not run_dir.exists()
@@ -101,12 +67,11 @@ def test_bad_config_from_the_command_line_exits_2_without_traceback(tmp_path):
 
 def test_bad_config_leaves_an_existing_run_untouched(tmp_path):
     run_dir = tmp_path / "run"
-    ok = run(
-        run_dir, ["collector.total_frames=256", "eval.interval=256", "checkpoint.interval=256"]
+    run_recipe(
+        run_dir, "collector.total_frames=256", "eval.interval=256", "checkpoint.interval=256"
     )
-    assert ok.returncode == 0, ok.stderr[-2000:]
     before = {p.name: p.read_bytes() for p in run_dir.iterdir() if p.is_file()}
-    proc = run(run_dir, ["resume=true", "optim.lr=-1"])
+    proc = run_recipe(run_dir, "resume=true", "optim.lr=-1", check=False)
     assert proc.returncode == 2 and "optim.lr=-1" in proc.stderr
     after = {p.name: p.read_bytes() for p in run_dir.iterdir() if p.is_file()}
     assert after == before

@@ -2,31 +2,13 @@
 
 from __future__ import annotations
 
-import csv
 import math
-import subprocess
-import sys
-from pathlib import Path
 
 import pytest
 import torch
 import yaml
 
-ROOT = Path(__file__).resolve().parents[1]
-RECIPE = ROOT / "recipes" / "ppo_ue.py"
-
-
-def run_recipe(run_dir: Path, *overrides: str, check: bool = True) -> subprocess.CompletedProcess:
-    cmd = [sys.executable, str(RECIPE), "experiment=smoke", f"hydra.run.dir={run_dir}", *overrides]
-    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
-    if check and proc.returncode != 0:
-        raise AssertionError(f"recipe failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
-    return proc
-
-
-def read_csv(path: Path) -> list[dict[str, str]]:
-    with path.open(newline="") as f:
-        return list(csv.DictReader(f))
+from tests.recipe_helpers import read_csv, run_recipe
 
 
 @pytest.mark.parametrize("loss", ["clip_ppo", "klpen_ppo", "a2c", "reinforce"])

@@ -1,0 +1,63 @@
+"""Running recipes/ppo_ue.py from the tests: as a subprocess, or in-process (fast)."""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import importlib.util
+import io
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+RECIPE = ROOT / "recipes" / "ppo_ue.py"
+
+
+def recipe_command(run_dir: Path, *overrides: str) -> list[str]:
+    return [sys.executable, str(RECIPE), "experiment=smoke", f"hydra.run.dir={run_dir}", *overrides]
+
+
+def run_recipe(run_dir: Path, *overrides: str, check: bool = True) -> subprocess.CompletedProcess:
+    proc = subprocess.run(
+        recipe_command(run_dir, *overrides), cwd=ROOT, capture_output=True, text=True, timeout=300
+    )
+    if check and proc.returncode != 0:
+        raise AssertionError(f"recipe failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
+    return proc
+
+
+def load_recipe_module():
+    """The recipe as a module, so its Hydra app can run in-process."""
+    spec = importlib.util.spec_from_file_location("ppo_ue_recipe", RECIPE)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def run_in_process(recipe, run_dir: Path, *overrides: str) -> tuple[int, str]:
+    """Runs the recipe's Hydra app in this process; returns (exit status, stderr)."""
+    argv = sys.argv
+    sys.argv = recipe_command(run_dir, *overrides)[1:]
+    stderr = io.StringIO()
+    code = 0
+    try:
+        with contextlib.redirect_stderr(stderr):
+            recipe.main()
+    except SystemExit as exit_info:
+        code = exit_info.code if isinstance(exit_info.code, int) else 1
+    finally:
+        sys.argv = argv
+    return code, stderr.getvalue()
+
+
+def read_csv(path: Path) -> list[dict[str, str]]:
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.fixture(scope="session")
+def recipe_module():
+    return load_recipe_module()
