@@ -8,7 +8,7 @@ defaults:
   - override hydra/job_logging: stdout   # no log file: a rejected config leaves no trace
 
 seed: 0
-resume: false          # true: continue the run in hydra.run.dir from its last checkpoint
+resume: false          # true: continue hydra.run.dir from its checkpoint; auto: if there is one
 threads:               # torch.set_num_threads per phase (measured: benchmarks/, docs/performance.md)
   collect: 1           # small per-step forwards: extra threads only cost
   train: 2             # full-batch epochs: both cores help
@@ -52,6 +52,7 @@ eval:
   episodes: 100
   max_steps: 2048            # T'_e, the test horizon
   interval: 200_000          # frames; there is always one at the end
+  final_horizons: []         # extra test horizons evaluated once at the end, e.g. [1000]
 
 checkpoint:
   interval: 100_000          # frames; there is always one at the end

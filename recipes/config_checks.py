@@ -84,7 +84,7 @@ def known_env_ids() -> set[str]:
 def validate(cfg: DictConfig) -> None:
     """Raises :class:`ConfigError` for the first value the recipe cannot run with."""
     _check(cfg, "seed", lambda v: _is_int(v) and v >= 0, "a non-negative integer")
-    _boolean(cfg, "resume")
+    _check(cfg, "resume", lambda v: v is True or v is False or v == "auto", "true, false or auto")
     _positive_int(cfg, "threads.collect")
     _positive_int(cfg, "threads.train")
 
@@ -153,6 +153,12 @@ def validate(cfg: DictConfig) -> None:
     _positive_int(cfg, "eval.episodes")
     _positive_int(cfg, "eval.max_steps")
     _positive_int(cfg, "eval.interval")
+    _check(
+        cfg,
+        "eval.final_horizons",
+        lambda v: isinstance(v, ListConfig | list) and all(_is_int(x) and x >= 1 for x in v),
+        "a list of positive integers (extra test horizons at the end), e.g. [1000]",
+    )
     _positive_int(cfg, "checkpoint.interval")
 
     backend = _choice(cfg, "logger.backend", tuple(LOGGER_PACKAGES))

@@ -13,19 +13,25 @@ collector's postproc: PU of the batch, next threshold, snapshot of the policy)
 from __future__ import annotations
 
 import math
+import os
 import sys
 import time
+import traceback
 from pathlib import Path
 
 import hydra
 import torch
 from hydra.core.hydra_config import HydraConfig
+from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 from torchrl.objectives.value import GAE
 from torchrl.record.loggers import get_logger
 from tqdm import tqdm
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+RECIPES = str(Path(__file__).resolve().parent)
+sys.path.insert(0, RECIPES)
+# Launcher workers (joblib, submitit) unpickle the helpers by module name: let them find them.
+os.environ["PYTHONPATH"] = os.pathsep.join(filter(None, [RECIPES, os.environ.get("PYTHONPATH")]))
 from config_checks import ConfigError, validate  # noqa: E402
 from factories import (  # noqa: E402
     evaluate,
@@ -42,6 +48,7 @@ from run_io import (  # noqa: E402
     CheckpointError,
     CSVTable,
     check_compatible,
+    finished_by_tables,
     load_checkpoint,
     rng_state,
     save_checkpoint,
@@ -51,7 +58,16 @@ from torchrl_ue import ThresholdScheduler, UncertaintyGate  # noqa: E402
 
 CONFIGS = str(Path(__file__).resolve().parents[1] / "configs")
 CHECKPOINT = "checkpoint.pt"
+FAILED = "FAILED"
 DIAGNOSTICS = ("kl_approx", "clip_fraction", "entropy")
+
+
+class RunFailed(SystemExit):
+    """The exit of a run stopped with a one-line message (config error, bad checkpoint, NaN)."""
+
+    def __init__(self, status: int, message: str) -> None:
+        super().__init__(status)
+        self.message = message
 
 
 def fail(message, run_dir: Path, status: int = 2) -> None:
@@ -59,27 +75,58 @@ def fail(message, run_dir: Path, status: int = 2) -> None:
     if run_dir.is_dir() and not any(run_dir.iterdir()):
         run_dir.rmdir()
     print(message, file=sys.stderr)
-    sys.exit(status)
+    raise RunFailed(status, str(message))
 
 
 @hydra.main(config_path=CONFIGS, config_name="config", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     run_dir = Path(HydraConfig.get().runtime.output_dir)
+    if HydraConfig.get().mode != RunMode.MULTIRUN:
+        train(cfg, run_dir)
+        return
+    # In a sweep one failed run must not stop the others: it leaves a FAILED marker, which
+    # recipes/report.py lists, and the launcher moves on.
+    try:
+        train(cfg, run_dir)
+    except BaseException as err:  # noqa: BLE001 - SystemExit from fail() included
+        if isinstance(err, SystemExit) and err.code in (0, None):
+            return
+        if isinstance(err, KeyboardInterrupt):
+            raise
+        run_dir.mkdir(parents=True, exist_ok=True)
+        detail = err.message if isinstance(err, RunFailed) else traceback.format_exc()
+        (run_dir / FAILED).write_text(f"{detail}\n")
+        print(
+            f"run {run_dir} failed: {detail.strip().splitlines()[-1]}",
+            file=sys.stderr,
+        )
+
+
+def train(cfg: DictConfig, run_dir: Path) -> None:
     try:
         validate(cfg)
-        if not cfg.resume and (run_dir / CHECKPOINT).exists():
+        has_checkpoint = (run_dir / CHECKPOINT).exists()
+        if cfg.resume is False and has_checkpoint:
             raise ConfigError("resume", False, f"{run_dir} already holds a run; pass resume=true")
-        if cfg.resume and not (run_dir / CHECKPOINT).exists():
+        if cfg.resume is True and not has_checkpoint:
             raise ConfigError("resume", True, f"{run_dir} holds no {CHECKPOINT} to resume from")
     except ConfigError as err:
         fail(err, run_dir)
+    if cfg.resume == "auto" and not has_checkpoint:
+        if finished_by_tables(run_dir, cfg.collector.total_frames, cfg.eval.max_steps):
+            print(f"{run_dir}: already complete (by its CSVs), nothing to do")
+            return
     state = None
-    if cfg.resume:  # read and vet the checkpoint before anything in the run dir changes
+    if has_checkpoint and cfg.resume:  # read and vet it before anything in the run dir changes
         try:
             state = load_checkpoint(run_dir / CHECKPOINT)
             check_compatible(state.get("config", {}), OmegaConf.to_container(cfg, resolve=True))
         except CheckpointError as err:
             fail(f"error: cannot resume from {run_dir / CHECKPOINT}: {err}", run_dir)
+        if state["frames"] >= cfg.collector.total_frames:
+            print(f"{run_dir}: already complete ({state['frames']} frames), nothing to do")
+            return
+    (run_dir / FAILED).unlink(missing_ok=True)  # a relaunched run starts with a clean slate
     torch.set_num_threads(cfg.threads.train)
     torch.manual_seed(cfg.seed)
     OmegaConf.save(cfg, run_dir / "config.yaml", resolve=True)
@@ -173,26 +220,28 @@ def main(cfg: DictConfig) -> None:
             },
         )
 
-    def run_evaluation() -> None:
+    def run_evaluation(horizon: int) -> None:
         eval_env = make_env(
             cfg.env.name,
             cfg.eval.episodes,
-            cfg.eval.max_steps,
+            horizon,
             seed=cfg.seed + 1_000_003,  # the same test episodes at every evaluation
         )
-        returns = evaluate(eval_env, gate, cfg.eval.max_steps)  # the gate is transparent here
+        returns = evaluate(eval_env, gate, horizon)  # the gate is transparent here
         eval_env.close()
         row = {
             "frames": frames,
             "test_return_mean": returns.mean().item(),
             "test_return_std": returns.std().item() if returns.numel() > 1 else 0.0,
             "test_episodes": returns.numel(),
-            "horizon": cfg.eval.max_steps,
+            "horizon": horizon,
         }
         tests.write(row)
-        logger.log_scalar("test_return", row["test_return_mean"], step=frames)
+        if horizon == cfg.eval.max_steps:
+            logger.log_scalar("test_return", row["test_return_mean"], step=frames)
         bar.write(
-            f"frames {frames}: test return {row['test_return_mean']:.1f} ± {row['test_return_std']:.1f}"
+            f"frames {frames}: test return (horizon {horizon}) "
+            f"{row['test_return_mean']:.1f} ± {row['test_return_std']:.1f}"
         )
 
     # ---- training loop ------------------------------------------------------------------
@@ -270,7 +319,9 @@ def main(cfg: DictConfig) -> None:
 
             finished = frames >= total
             if frames >= next_eval or finished:
-                run_evaluation()
+                run_evaluation(cfg.eval.max_steps)
+                for horizon in cfg.eval.final_horizons if finished else ():
+                    run_evaluation(horizon)
                 while next_eval <= frames:
                     next_eval += cfg.eval.interval
             if frames >= next_ckpt or finished:

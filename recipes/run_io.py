@@ -74,6 +74,22 @@ def _fmt(value: Any) -> Any:
     return value
 
 
+def finished_by_tables(run_dir: Path, total_frames: int, horizon: int) -> bool:
+    """True when the run's CSVs show it complete (its last iteration reached ``total_frames``
+    and its final test row exists), as for a committed run whose checkpoint was not kept."""
+    try:
+        with (run_dir / "metrics.csv").open(newline="") as f:
+            frames = [int(r["frames"]) for r in csv.DictReader(f) if _complete(r)]
+        with (run_dir / "test.csv").open(newline="") as f:
+            tests = [r for r in csv.DictReader(f) if _complete(r)]
+    except (OSError, KeyError, ValueError):
+        return False
+    end = max(frames, default=0)
+    return end >= total_frames and any(
+        int(r["frames"]) == end and int(r["horizon"]) == horizon for r in tests
+    )
+
+
 def rng_state() -> dict[str, Any]:
     return {
         "torch": torch.get_rng_state(),

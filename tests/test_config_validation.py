@@ -36,7 +36,7 @@ BAD_CONFIGS = [
     (["eval.interval=0"], "eval.interval=0"),
     (["checkpoint.interval=0"], "checkpoint.interval=0"),
     (["seed=-1"], "seed=-1 is invalid: a non-negative integer"),
-    (["resume=maybe"], "resume='maybe' is invalid: true or false"),
+    (["resume=maybe"], "resume='maybe' is invalid: true, false or auto"),
     (["advantage.gamma=1.5"], "advantage.gamma=1.5"),
     (["policy.std=fixed"], "policy.std='fixed' is invalid: one of scheduled, learned"),
     (["loss.clip_epsilon=0"], "loss.clip_epsilon=0"),

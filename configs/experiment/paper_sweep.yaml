@@ -1,0 +1,29 @@
+# @package _global_
+# The paper's sensitivity study: Walker2d-v5, Table 1 settings, 6 values of U x 10 seeds.
+#   python recipes/ppo_ue.py -m experiment=paper_sweep
+#   python recipes/ppo_ue.py -m experiment=paper_sweep hydra/launcher=submitit_slurm   # on Slurm
+# Re-launching skips finished runs and resumes unfinished ones (resume: auto).
+defaults:
+  - paper
+  - override /hydra/launcher: joblib
+
+resume: auto
+collector:
+  workers: 1          # one core per run: the launcher runs one run per core
+threads:
+  collect: 1
+  train: 1
+eval:
+  interval: 1_000_000   # the paper reports the final test return only
+  final_horizons: [1000]   # also the standard 1,000-step horizon, to compare with published PPO
+
+hydra:
+  sweep:
+    dir: results/walker2d-paper/runs
+    subdir: u${ue.uncertainty}_seed${seed}
+  sweeper:
+    params:
+      seed: range(10)   # outermost: a partial sweep covers every U evenly
+      ue.uncertainty: 0.8,0.9,0.96,0.98,0.99,1.0
+  launcher:
+    n_jobs: 2

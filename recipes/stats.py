@@ -1,0 +1,137 @@
+"""Statistics for the sweep report: IQM, bootstrap confidence intervals, probability of improvement.
+
+Follows Agarwal et al. (2021, rliable): the interquartile mean as the point estimate and
+percentile bootstrap intervals over runs (stratified by group when several groups are pooled).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import numpy as np
+from scipy import stats as sps
+
+
+def iqm(x: Sequence[float], axis: int | None = None):
+    """Interquartile mean: the mean of the middle 50 % (``scipy.stats.trim_mean(x, 0.25)``).
+
+    With ``axis``, computed along it for every other index at once (the bootstrap's rows).
+    """
+    x = np.asarray(x, dtype=float)
+    if x.size == 0:
+        return float("nan")
+    if axis is None:
+        return float(sps.trim_mean(x, 0.25))
+    return sps.trim_mean(x, 0.25, axis=axis)
+
+
+def bootstrap_ci(
+    x: Sequence[float],
+    statistic: Callable[..., np.ndarray] = iqm,
+    *,
+    confidence: float = 0.95,
+    resamples: int = 5000,
+    seed: int = 0,
+) -> tuple[float, float]:
+    """Percentile bootstrap interval of ``statistic`` over the runs in ``x``.
+
+    ``statistic(array, axis=1)`` must reduce each row of a ``[resamples, n]`` array
+    (``iqm`` and ``np.mean`` do)."""
+    x = np.asarray(x, dtype=float)
+    if x.size < 2:
+        return (float("nan"), float("nan"))
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, x.size, size=(resamples, x.size))
+    values = statistic(x[idx], axis=1)  # one statistic per resample, vectorised
+    alpha = (1 - confidence) / 2
+    return float(np.quantile(values, alpha)), float(np.quantile(values, 1 - alpha))
+
+
+def difference_ci(
+    x: Sequence[float],
+    y: Sequence[float],
+    statistic: Callable[..., np.ndarray] = iqm,
+    *,
+    confidence: float = 0.95,
+    resamples: int = 5000,
+    seed: int = 0,
+) -> tuple[float, float, float]:
+    """``statistic(x) - statistic(y)`` with a bootstrap interval, resampling each group
+    on its own (stratified). Returns (estimate, low, high)."""
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    estimate = statistic(x) - statistic(y)
+    if x.size < 2 or y.size < 2:
+        return estimate, float("nan"), float("nan")
+    rng = np.random.default_rng(seed)
+    ix = rng.integers(0, x.size, size=(resamples, x.size))
+    iy = rng.integers(0, y.size, size=(resamples, y.size))
+    values = statistic(x[ix], axis=1) - statistic(y[iy], axis=1)
+    alpha = (1 - confidence) / 2
+    return estimate, float(np.quantile(values, alpha)), float(np.quantile(values, 1 - alpha))
+
+
+def probability_of_improvement(x: Sequence[float], y: Sequence[float]) -> float:
+    """P(X > Y) + P(X = Y) / 2 over all pairs of runs (the Mann-Whitney U statistic / (n m))."""
+    x, y = np.asarray(x, dtype=float)[:, None], np.asarray(y, dtype=float)[None, :]
+    if x.size == 0 or y.size == 0:
+        return float("nan")
+    return float(((x > y) + 0.5 * (x == y)).mean())
+
+
+def probability_of_improvement_ci(
+    x: Sequence[float],
+    y: Sequence[float],
+    *,
+    confidence: float = 0.95,
+    resamples: int = 5000,
+    seed: int = 0,
+) -> tuple[float, float, float]:
+    """Probability of improvement with a stratified bootstrap interval: (estimate, low, high)."""
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    estimate = probability_of_improvement(x, y)
+    if x.size < 2 or y.size < 2:
+        return estimate, float("nan"), float("nan")
+    rng = np.random.default_rng(seed)
+    ix = rng.integers(0, x.size, size=(resamples, x.size))
+    iy = rng.integers(0, y.size, size=(resamples, y.size))
+    xs, ys = x[ix][:, :, None], y[iy][:, None, :]  # [resamples, n, 1] vs [resamples, 1, m]
+    values = ((xs > ys) + 0.5 * (xs == ys)).mean(axis=(1, 2))
+    alpha = (1 - confidence) / 2
+    return estimate, float(np.quantile(values, alpha)), float(np.quantile(values, 1 - alpha))
+
+
+def mean_band(
+    curves: np.ndarray, *, confidence: float = 0.95, resamples: int = 2000, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mean over runs (rows) at each point (column) with a bootstrap band over runs."""
+    curves = np.asarray(curves, dtype=float)
+    mean = np.nanmean(curves, axis=0)
+    if curves.shape[0] < 2:
+        return mean, mean.copy(), mean.copy()
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, curves.shape[0], size=(resamples, curves.shape[0]))
+    boot = np.nanmean(curves[idx], axis=1)  # [resamples, points]
+    alpha = (1 - confidence) / 2
+    return mean, np.nanquantile(boot, alpha, axis=0), np.nanquantile(boot, 1 - alpha, axis=0)
+
+
+def verdict_at_least(low: float, high: float) -> str:
+    """For a claim A >= B from the interval of A - B."""
+    if np.isnan(low):
+        return "undecided (too few runs)"
+    if low > 0:
+        return "holds"
+    if high < 0:
+        return "does not hold"
+    return "undecided at 95 %"
+
+
+def verdict_about_equal(low: float, high: float, margin: float) -> str:
+    """For a claim A ≈ B: holds if the interval of A - B lies within ±margin."""
+    if np.isnan(low):
+        return "undecided (too few runs)"
+    if -margin <= low and high <= margin:
+        return "holds"
+    if low > margin or high < -margin:
+        return "does not hold"
+    return "undecided at 95 %"

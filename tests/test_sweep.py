@@ -1,0 +1,70 @@
+"""Hydra multirun sweeps of the recipe: joblib (default launcher of paper_sweep) and submitit."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+from tests.recipe_helpers import RECIPE, ROOT, read_csv
+
+TINY = ("experiment=smoke", "collector.total_frames=512", "eval.interval=512",
+        "checkpoint.interval=512", "resume=auto")  # fmt: skip
+
+
+def sweep(sweep_dir: Path, *overrides: str) -> subprocess.CompletedProcess:
+    cmd = [sys.executable, str(RECIPE), "-m", *TINY, f"hydra.sweep.dir={sweep_dir}", *overrides]
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return proc
+
+
+def test_joblib_sweep_isolates_failures_and_skips_finished_runs(tmp_path):
+    args = (
+        "hydra/launcher=joblib",
+        "hydra.launcher.n_jobs=2",
+        "seed=0",
+        "ue.uncertainty=0.9,1.0,1.5",
+    )
+    proc = sweep(tmp_path, *args)
+    for u in ("0.9", "1.0"):
+        run = tmp_path / f"u{u}_seed0"
+        assert [int(r["frames"]) for r in read_csv(run / "metrics.csv")] == [256, 512]
+        assert not (run / "FAILED").exists()
+    failed = tmp_path / "u1.5_seed0" / "FAILED"
+    assert "ue.uncertainty=1.5 is invalid" in failed.read_text()  # reported, others ran
+    assert "failed" in proc.stderr
+
+    before = {u: (tmp_path / f"u{u}_seed0" / "metrics.csv").read_text() for u in ("0.9", "1.0")}
+    (tmp_path / "u1.0_seed0" / "checkpoint.pt").unlink()  # as in a fresh clone of results/
+    proc = sweep(tmp_path, *args)
+    assert proc.stdout.count("already complete") == 2
+    for u in ("0.9", "1.0"):
+        assert (tmp_path / f"u{u}_seed0" / "metrics.csv").read_text() == before[u]
+
+
+def test_unfinished_run_resumes_on_relaunch(tmp_path):
+    sweep(tmp_path, "seed=0", "ue.uncertainty=0.9", "collector.total_frames=256",
+          "policy.annealing_frames=512")  # fmt: skip
+    sweep(tmp_path, "seed=0", "ue.uncertainty=0.9", "policy.annealing_frames=512")
+    metrics = read_csv(tmp_path / "u0.9_seed0" / "metrics.csv")
+    assert [int(r["iteration"]) for r in metrics] == [1, 2]
+
+
+def test_submitit_local_launcher(tmp_path):
+    sweep(tmp_path, "hydra/launcher=submitit_local", "hydra.launcher.timeout_min=5", "seed=0",
+          "ue.uncertainty=0.96")  # fmt: skip
+    metrics = read_csv(tmp_path / "u0.96_seed0" / "metrics.csv")
+    assert [int(r["frames"]) for r in metrics] == [256, 512]
+    assert read_csv(tmp_path / "u0.96_seed0" / "test.csv")[-1]["frames"] == "512"
+
+
+def test_paper_sweep_config_composes_the_papers_grid():
+    cmd = [sys.executable, str(RECIPE), "experiment=paper_sweep", "--cfg", "hydra", "-p",
+           "hydra"]  # fmt: skip
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "seed: range(10)" in proc.stdout
+    assert "ue.uncertainty: 0.8,0.9,0.96,0.98,0.99,1.0" in proc.stdout
+    assert "joblib" in proc.stdout and "n_jobs: 2" in proc.stdout
+    assert "dir: results/walker2d-paper/runs" in proc.stdout
