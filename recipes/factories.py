@@ -170,25 +170,17 @@ def make_loss(loss_cfg, actor, critic):
         "entropy_bonus": float(loss_cfg.get("entropy_coeff", 0.0)) > 0,
         "entropy_coeff": float(loss_cfg.get("entropy_coeff", 0.0)),
     }
+    ppo = {
+        **common,
+        **entropy,
+        "critic_coeff": float(loss_cfg.get("critic_coeff", 0.0)),
+        "loss_critic_type": "l2",
+        "normalize_advantage": bool(loss_cfg.get("normalize_advantage", False)),
+    }
     if name == "clip_ppo":
-        return ClipPPOLoss(
-            **common,
-            **entropy,
-            clip_epsilon=float(loss_cfg.clip_epsilon),
-            critic_coeff=float(loss_cfg.critic_coeff),
-            loss_critic_type="l2",
-            normalize_advantage=bool(loss_cfg.normalize_advantage),
-        )
+        return ClipPPOLoss(**ppo, clip_epsilon=float(loss_cfg.clip_epsilon))
     if name == "klpen_ppo":
-        return KLPENPPOLoss(
-            **common,
-            **entropy,
-            dtarg=float(loss_cfg.dtarg),
-            beta=float(loss_cfg.beta),
-            critic_coeff=float(loss_cfg.critic_coeff),
-            loss_critic_type="l2",
-            normalize_advantage=bool(loss_cfg.normalize_advantage),
-        )
+        return KLPENPPOLoss(**ppo, dtarg=float(loss_cfg.dtarg), beta=float(loss_cfg.beta))
     if name == "a2c":
         return A2CLoss(
             **common, **entropy, critic_coeff=float(loss_cfg.critic_coeff), loss_critic_type="l2"
