@@ -62,6 +62,15 @@ FAILED = "FAILED"
 DIAGNOSTICS = ("kl_approx", "clip_fraction", "entropy")
 
 
+def minibatches(flat, size: int):
+    """One epoch: the whole batch as it is (no copy) when ``size`` covers it, else shuffled slices."""
+    if size >= flat.numel():
+        yield flat
+        return
+    for idx in torch.randperm(flat.numel()).split(size):
+        yield flat[idx]
+
+
 class RunFailed(SystemExit):
     """The exit of a run stopped with a one-line message (config error, bad checkpoint, NaN)."""
 
@@ -267,8 +276,8 @@ def train(cfg: DictConfig, run_dir: Path) -> None:
             sums: dict[str, float] = {}
             steps = 0
             for _ in range(cfg.optim.epochs):
-                for idx in torch.randperm(flat.numel()).split(cfg.optim.minibatch_size):
-                    terms = loss_module(flat[idx])
+                for batch in minibatches(flat, cfg.optim.minibatch_size):
+                    terms = loss_module(batch)
                     total_loss = sum(v for k, v in terms.items() if k.startswith("loss_"))
                     require_finite(iteration, "loss", total_loss.detach())
                     optim.zero_grad()

@@ -8,7 +8,7 @@ import pytest
 import torch
 import yaml
 
-from tests.recipe_helpers import read_csv, run_recipe
+from tests.recipe_helpers import read_csv, recipe_module, run_recipe  # noqa: F401
 
 
 @pytest.mark.parametrize("loss", ["clip_ppo", "klpen_ppo", "a2c", "reinforce"])
@@ -112,3 +112,14 @@ def test_same_seed_gives_identical_csvs(tmp_path):
         tables.append((metrics, read_csv(tmp_path / name / "test.csv")))
     assert tables[0] == tables[1]
     assert len(tables[0][0]) == 4 and len(tables[0][1]) == 2
+
+
+def test_minibatches_full_batch_is_the_batch_itself_else_a_partition(recipe_module):  # noqa: F811
+    from tensordict import TensorDict
+
+    flat = TensorDict({"x": torch.arange(10)}, batch_size=[10])
+    (whole,) = list(recipe_module.minibatches(flat, 10))
+    assert whole is flat  # no copy for full-batch epochs
+    parts = list(recipe_module.minibatches(flat, 4))
+    assert [p.numel() for p in parts] == [4, 4, 2]
+    assert sorted(torch.cat([p["x"] for p in parts]).tolist()) == list(range(10))
