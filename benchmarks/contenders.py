@@ -2,9 +2,11 @@
 
     python benchmarks/contenders.py sb3 --frames 100000 --n-envs 8
     python benchmarks/contenders.py raw --frames 100000 --n-envs 16
+    python benchmarks/contenders.py gate --frames 100000 --n-envs 16
 
 Each prints one JSON line: {"frames": ..., "seconds": ...}, timing only the
-training (or stepping) loop, not imports or set-up.
+training (or stepping) loop, not imports or set-up; ``gate`` prints the policy
+forward time per vector step, bare actor vs gate.
 """
 
 from __future__ import annotations
@@ -66,15 +68,59 @@ def sb3_ppo(frames: int, n_envs: int, horizon: int) -> dict:
     }
 
 
+def gate_forward(frames: int, n_envs: int, horizon: int) -> dict:
+    """Controlled gate cost: the policy forward on one vector step of ``n_envs`` observations,
+    bare actor vs UncertaintyGate (threshold at the median ratio, so half the states exploit),
+    same weights, same inputs. ``frames`` forward calls of each, interleaved."""
+    import sys
+    from pathlib import Path
+
+    import torch
+    from omegaconf import OmegaConf
+    from tensordict import TensorDict
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
+    from factories import make_actor, make_env, make_obs_norm
+    from torchrl_ue import UncertaintyGate
+
+    torch.set_num_threads(1)
+    root = Path(__file__).resolve().parents[1] / "configs"
+    policy_cfg = OmegaConf.merge(
+        OmegaConf.load(root / "config.yaml").policy, {"annealing_frames": 1_000_000}
+    )
+    env = make_env(ENV_ID, 1, horizon)
+    actor = make_actor(policy_cfg, env, make_obs_norm(env))
+    gate = UncertaintyGate(actor)
+    with torch.no_grad():
+        for p in actor.parameters():
+            p.add_(0.05 * torch.randn_like(p))  # the snapshot now differs: real ratios
+    obs = torch.randn(n_envs, env.observation_spec["observation"].shape[-1])
+    td = TensorDict({"observation": obs}, batch_size=[n_envs])
+    timings = {"bare": 0.0, "gate": 0.0}
+    with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
+        gate.tau.fill_(gate(td.clone())["ue_ratio"].median())
+        calls = max(frames // n_envs, 200)
+        for _ in range(20):
+            actor(td.clone()), gate(td.clone())
+        for _ in range(calls):
+            for name, module in (("bare", actor), ("gate", gate)):
+                batch = td.clone()
+                start = time.perf_counter()
+                module(batch)
+                timings[name] += time.perf_counter() - start
+    return {"bare_us": 1e6 * timings["bare"] / calls, "gate_us": 1e6 * timings["gate"] / calls}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("which", choices=["sb3", "raw"])
+    parser.add_argument("which", choices=["sb3", "raw", "gate"])
     parser.add_argument("--frames", type=int, default=100_000)
     parser.add_argument("--n-envs", type=int, default=8)
     parser.add_argument("--horizon", type=int, default=512)
     args = parser.parse_args()
     np.random.seed(0)
-    run = sb3_ppo if args.which == "sb3" else raw_stepping
+    run = {"sb3": sb3_ppo, "raw": raw_stepping, "gate": gate_forward}[args.which]
     print(json.dumps(run(args.frames, args.n_envs, args.horizon)))
 
 

@@ -62,16 +62,19 @@ def perturb_(module: torch.nn.Module, scale: float = 0.1, seed: int = 1) -> None
                 p.add_(scale * torch.randn(p.shape, generator=gen))
 
 
-def make_pendulum_env(num_envs: int = 2, horizon: int = 40) -> TransformedEnv:
-    """A vectorised Pendulum built the safe way (autoreset DISABLED)."""
+def make_pendulum_env(num_envs: int = 2, horizon: int = 40, seed: int = 0) -> TransformedEnv:
+    """A vectorised Pendulum built the safe way (autoreset DISABLED), seeded at construction
+    (a Collector resets its env before ``set_seed`` could act)."""
     venv = SyncVectorEnv(
         [lambda: gym.make("Pendulum-v1") for _ in range(num_envs)],
         autoreset_mode=AutoresetMode.DISABLED,
     )
-    return TransformedEnv(
+    env = TransformedEnv(
         GymWrapper(venv),
         Compose(DoubleToFloat(), StepCounter(horizon), RewardSum()),
     )
+    env.set_seed(seed)
+    return env
 
 
 @pytest.fixture(params=sorted(DISTRIBUTIONS))

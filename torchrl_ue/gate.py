@@ -6,8 +6,9 @@ import copy
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModuleBase
+from tensordict.nn import ProbabilisticTensorDictModule, TensorDictModuleBase
 from torch import distributions as D
+from torch import nn
 from torchrl.envs.utils import ExplorationType, exploration_type, set_exploration_type
 
 from torchrl_ue.functional import action_distance_ratio
@@ -20,6 +21,18 @@ def deterministic_action(dist: D.Distribution) -> torch.Tensor:
     rescaled for a TanhNormal), falling back on the mean (``loc`` for a Normal)."""
     sample = getattr(dist, "deterministic_sample", None)
     return dist.mean if sample is None else sample
+
+
+def _dist_module(actor: TensorDictModuleBase) -> ProbabilisticTensorDictModule:
+    """The module that turns distribution parameters into a distribution: the last
+    probabilistic module of the actor (found without walking every submodule per call)."""
+    last = actor.module[-1] if isinstance(getattr(actor, "module", None), nn.ModuleList) else None
+    if isinstance(last, ProbabilisticTensorDictModule):
+        return last
+    for module in reversed(list(actor.modules())):
+        if isinstance(module, ProbabilisticTensorDictModule):
+            return module
+    raise TypeError(f"{type(actor).__name__} holds no ProbabilisticTensorDictModule.")
 
 
 def _per_state(mask: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
@@ -152,16 +165,20 @@ class UncertaintyGate(TensorDictModuleBase):
         ``tensordict`` is written.
         """
         with torch.no_grad():
-            params = self.prev_actor.get_dist_params(tensordict.select(*self.in_keys))
-            return deterministic_action(self.prev_actor.build_dist_from_params(params))
+            # the deterministic part alone: it samples nothing, so no interaction-type context
+            params = self.prev_actor.det_part(tensordict.select(*self.in_keys))
+            return deterministic_action(_dist_module(self.prev_actor).get_dist(params))
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         mode = exploration_type()
         if mode not in (ExplorationType.RANDOM, None):
             return self.actor(tensordict)
-        with set_exploration_type(ExplorationType.RANDOM):
+        if mode is None:
+            with set_exploration_type(ExplorationType.RANDOM):
+                tensordict = self.actor(tensordict)
+        else:
             tensordict = self.actor(tensordict)
-        dist = self.actor.build_dist_from_params(tensordict)
+        dist = _dist_module(self.actor).get_dist(tensordict)
         mean_action = deterministic_action(dist)
         ratio = action_distance_ratio(
             mean_action.detach(), self.previous_action(tensordict), self.eps
