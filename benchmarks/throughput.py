@@ -9,7 +9,10 @@ Contenders run in fresh processes, alternating, ``--repeats`` times each:
 - ``recipe U=1.0``: the same with U = 1.0 (the gate still computes ratios; it gates nothing);
 - ``SB3 PPO n_envs=1`` / ``n_envs=8``: Stable-Baselines3 PPO on the same update settings
   (2,048 frames per update, 80 epochs, full batch, clip 0.2); needs ``pip install -e ".[bench]"``;
-- ``raw stepping``: gymnasium ``SyncVectorEnv`` with random actions, no learning (the ceiling).
+- ``raw stepping``: gymnasium ``SyncVectorEnv`` with random actions, no learning (the ceiling);
+
+and, as a controlled measurement of the gate alone, the policy forward time of the bare actor
+and of the gate on the same observations.
 
 frames/s counts only the training loop (not imports, not the final evaluation);
 peak memory is the largest summed resident set of the contender's process tree.
@@ -159,6 +162,19 @@ def main(argv: list[str] | None = None) -> None:
                 peaks[name] = max(peaks[name], peak)
                 print(f"round {i + 1}/{args.repeats} {name}: {value:.0f} frames/s", file=sys.stderr)
 
+    gate_cost = json.loads(
+        run_measured(
+            [
+                sys.executable,
+                "benchmarks/contenders.py",
+                "gate",
+                f"--frames={args.frames}",
+                "--n-envs=16",
+            ]
+        )[0]
+        .stdout.strip()
+        .splitlines()[-1]
+    )
     med = {name: statistics.median(v) for name, v in fps.items()}
     lines = [
         "| contender | frames/s median | min | max | peak RSS (MiB) |",
@@ -182,6 +198,12 @@ def main(argv: list[str] | None = None) -> None:
     lines.append("")
     lines.append(
         f"1M frames of `experiment=paper` at the median rate: {1e6 / ours / 60:.1f} min (target ≤ 5)."
+    )
+    lines.append(
+        f"Policy forward per vector step (16 envs, threshold at the median ratio): bare actor "
+        f"{gate_cost['bare_us']:.0f} µs, UncertaintyGate {gate_cost['gate_us']:.0f} µs "
+        f"({gate_cost['gate_us'] / gate_cost['bare_us']:.2f}x): the gate's own cost, free of "
+        "learning dynamics."
     )
     for name in skipped:
         lines.append(f"Skipped: {name}.")

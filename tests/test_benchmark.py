@@ -16,6 +16,7 @@ def test_throughput_benchmark_produces_the_table(tmp_path):
     for row in ("| recipe U=0.96 |", "| recipe U=1.0 |", "| raw stepping x4 |"):
         assert row in proc.stdout
     assert "recipe U=0.96 / recipe U=1.0" in proc.stdout
+    assert "Policy forward per vector step" in proc.stdout and "UncertaintyGate" in proc.stdout
     report = out.read_text()
     assert report.startswith("Command: `python benchmarks/throughput.py")
     assert "Machine:" in report and "| contender |" in report
