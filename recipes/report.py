@@ -187,7 +187,12 @@ def plot_training(runs: list[Run], us: list[float], out: Path) -> None:
         curves = np.stack([smoothed_train(r).to_numpy()[:n] for r in group])
         frames = group[0].metrics.frames.to_numpy()[:n]
         mean, low, high = stats.mean_band(curves)
-        ax.plot(frames, mean, color=f"C{i}", label=f"{label(u)} ({len(group)} seeds)")
+        ax.plot(
+            frames,
+            mean,
+            color=f"C{i}",
+            label=f"{label(u)} ({len(group)} seed{'s' if len(group) != 1 else ''})",
+        )
         ax.fill_between(frames, low, high, color=f"C{i}", alpha=0.2, lw=0)
     ax.set_xlabel("frames")
     ax.set_ylabel(f"training return ({SMOOTH}-iteration mean)")
@@ -299,7 +304,7 @@ def write_report(
             f"| {label(u)} | {len(g)} | {fmt(stats.iqm(x))} [{fmt(low)}, {fmt(high)}] | "
             f"{fmt(x.mean())} | {fmt(x.std(ddof=1) if len(x) > 1 else float('nan'))} | "
             f"{fmt(g.train_final.mean())} | {ftl_text} | {g.pu.mean():.3f} ± "
-            f"{(g.pu.std(ddof=1) if len(g) > 1 else float('nan')):.3f} | {poi} |"
+            f"{fmt(g.pu.std(ddof=1) if len(g) > 1 else float('nan'), 3)} | {poi} |"
         )
     if extra and table.test_extra.notna().any():
         lines += [
