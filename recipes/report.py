@@ -355,7 +355,11 @@ def write_report(
         means = table.groupby("U").pu.mean()
         fit = sps.linregress(means.index.to_numpy(), means.to_numpy())
         slope_lo = fit.slope - 1.96 * fit.stderr
-        verdict = "holds" if fit.rvalue**2 >= 0.95 and slope_lo > 0 else "does not hold"
+        few = table.groupby("U").size().min() < stats.MIN_RUNS
+        if few:
+            verdict = f"undecided (fewer than {stats.MIN_RUNS} runs for some U)"
+        else:
+            verdict = "holds" if fit.rvalue**2 >= 0.95 and slope_lo > 0 else "does not hold"
         lines.append(
             f"\nPU linear in U (least squares on the per-U means): slope {fit.slope:.2f} ± "
             f"{1.96 * fit.stderr:.2f}, R² = {fit.rvalue**2:.3f}, mean |PU − U| = "

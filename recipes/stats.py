@@ -11,6 +11,8 @@ from collections.abc import Callable, Sequence
 import numpy as np
 from scipy import stats as sps
 
+MIN_RUNS = 3  # fewer runs per group: no interval (a bootstrap of 1-2 values means nothing)
+
 
 def iqm(x: Sequence[float], axis: int | None = None):
     """Interquartile mean: the mean of the middle 50 % (``scipy.stats.trim_mean(x, 0.25)``).
@@ -38,7 +40,7 @@ def bootstrap_ci(
     ``statistic(array, axis=1)`` must reduce each row of a ``[resamples, n]`` array
     (``iqm`` and ``np.mean`` do)."""
     x = np.asarray(x, dtype=float)
-    if x.size < 2:
+    if x.size < MIN_RUNS:
         return (float("nan"), float("nan"))
     rng = np.random.default_rng(seed)
     idx = rng.integers(0, x.size, size=(resamples, x.size))
@@ -60,7 +62,7 @@ def difference_ci(
     on its own (stratified). Returns (estimate, low, high)."""
     x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
     estimate = statistic(x) - statistic(y)
-    if x.size < 2 or y.size < 2:
+    if x.size < MIN_RUNS or y.size < MIN_RUNS:
         return estimate, float("nan"), float("nan")
     rng = np.random.default_rng(seed)
     ix = rng.integers(0, x.size, size=(resamples, x.size))
@@ -89,7 +91,7 @@ def probability_of_improvement_ci(
     """Probability of improvement with a stratified bootstrap interval: (estimate, low, high)."""
     x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
     estimate = probability_of_improvement(x, y)
-    if x.size < 2 or y.size < 2:
+    if x.size < MIN_RUNS or y.size < MIN_RUNS:
         return estimate, float("nan"), float("nan")
     rng = np.random.default_rng(seed)
     ix = rng.integers(0, x.size, size=(resamples, x.size))
@@ -106,7 +108,7 @@ def mean_band(
     """Mean over runs (rows) at each point (column) with a bootstrap band over runs."""
     curves = np.asarray(curves, dtype=float)
     mean = np.nanmean(curves, axis=0)
-    if curves.shape[0] < 2:
+    if curves.shape[0] < MIN_RUNS:
         return mean, mean.copy(), mean.copy()
     rng = np.random.default_rng(seed)
     idx = rng.integers(0, curves.shape[0], size=(resamples, curves.shape[0]))
