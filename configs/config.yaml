@@ -24,7 +24,7 @@ ue:
 
 policy:
   hidden: [64, 64]
-  activation: tanh
+  activation: tanh           # tanh (fast kernel) | tanh_torch (nn.Tanh) | relu | elu
   head_gain: 1.0             # orthogonal gain of the action-mean layer
   distribution: normal       # normal | tanh_normal
   std: scheduled             # scheduled (the paper: annealed, not learned) | learned

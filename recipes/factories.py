@@ -28,10 +28,12 @@ from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor, TanhNorm
 from torchrl.objectives import A2CLoss, ClipPPOLoss, KLPENPPOLoss, ReinforceLoss
 
 from normalization import RunningObsNorm
-from torchrl_ue import AnnealedNormalScale
+from torchrl_ue import AnnealedNormalScale, FastTanh
 
 LOSSES = ("clip_ppo", "klpen_ppo", "a2c", "reinforce")
-ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU}
+# "tanh" runs through the sigmoid kernel (torchrl_ue.activations: several times faster than
+# torch.tanh on CPU, within 2e-7 of it); "tanh_torch" is nn.Tanh itself.
+ACTIVATIONS = {"tanh": FastTanh, "tanh_torch": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU}
 
 
 # --------------------------------------------------------------------------- environments

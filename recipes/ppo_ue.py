@@ -157,7 +157,9 @@ def train(cfg: DictConfig, run_dir: Path) -> None:
         value_network=critic,
         average_gae=False,
     )
-    optim = torch.optim.Adam(loss_module.parameters(), lr=cfg.optim.lr, eps=cfg.optim.adam_eps)
+    optim = torch.optim.Adam(  # fused: one kernel for all parameters (~2x faster step on CPU)
+        loss_module.parameters(), lr=cfg.optim.lr, eps=cfg.optim.adam_eps, fused=True
+    )
     # Clipped per network: one global norm would let the critic's (unnormalised-return) gradient
     # shrink the actor's step.
     clip_groups = [list(actor.parameters()), list(critic.parameters())]
@@ -256,10 +258,11 @@ def train(cfg: DictConfig, run_dir: Path) -> None:
     # ---- training loop ------------------------------------------------------------------
     bar = tqdm(total=total, initial=frames, unit="frames", dynamic_ncols=True)
     start = time.perf_counter()
-    tick = start
+    tick = resumed = start  # resumed: when the loop went back to the collector
     try:
         torch.set_num_threads(cfg.threads.collect)
         for data in collector:
+            collected = time.perf_counter()
             torch.set_num_threads(cfg.threads.train)
             iteration += 1
             frames += data.numel()
@@ -289,6 +292,7 @@ def train(cfg: DictConfig, run_dir: Path) -> None:
                         if key.startswith("loss_") or key in DIAGNOSTICS:
                             sums[key] = sums.get(key, 0.0) + value.detach().mean().item()
                     steps += 1
+            updated = time.perf_counter()
             if std_schedule is not None:
                 std_schedule.step(data.numel())
             if obs_norm is not None:  # after the epochs: the loss saw the batch's own statistics
@@ -312,6 +316,11 @@ def train(cfg: DictConfig, run_dir: Path) -> None:
                 **{key: value / steps for key, value in sorted(sums.items())},
                 "lr": optim.param_groups[0]["lr"],
                 "fps": data.numel() / (now - tick),
+                # seconds of this iteration in collection (with the postproc), in GAE +
+                # epochs, and in the rest (statistics, weights to the workers)
+                "time_collect": collected - resumed,
+                "time_update": updated - collected,
+                "time_sync": now - updated,
                 "wall_time": wall_before + now - start,
             }
             tick = now
@@ -338,6 +347,7 @@ def train(cfg: DictConfig, run_dir: Path) -> None:
                     next_ckpt += cfg.checkpoint.interval
                 checkpoint()
             torch.set_num_threads(cfg.threads.collect)
+            resumed = time.perf_counter()
     except NonFiniteError as err:
         fail(err, run_dir, status=3)
     finally:

@@ -27,8 +27,14 @@ def test_smoke_run_writes_all_outputs(tmp_path, loss):
         "ratio_median",
         "fps",
         "wall_time",
+        "time_collect",
+        "time_update",
+        "time_sync",
     ):
         assert column in metrics[0], column
+    for row in metrics:  # the phases add up to (at most) the iteration's wall time
+        phases = sum(float(row[c]) for c in ("time_collect", "time_update", "time_sync"))
+        assert 0 < phases <= 256 / float(row["fps"]) * 1.001
     loss_columns = [c for c in metrics[0] if c.startswith("loss_")]
     assert loss_columns
     for row in metrics:
@@ -101,7 +107,7 @@ def test_pendulum_with_learned_std_and_tanh_normal(tmp_path):
 
 
 def test_same_seed_gives_identical_csvs(tmp_path):
-    time_columns = {"fps", "wall_time"}
+    time_columns = {"fps", "wall_time", "time_collect", "time_update", "time_sync"}
     tables = []
     for name in ("a", "b"):
         run_recipe(tmp_path / name)

@@ -21,7 +21,7 @@ from tests.recipe_helpers import (  # noqa: F401
 )
 
 LONG = ("collector.total_frames=4096", "checkpoint.interval=256", "eval.interval=1024")
-TIME_COLUMNS = {"fps", "wall_time"}
+TIME_COLUMNS = {"fps", "wall_time", "time_collect", "time_update", "time_sync"}
 
 
 def test_sigkill_at_random_moments_then_resume(tmp_path):

@@ -1,0 +1,186 @@
+"""The cost of one PPO update of ``experiment=paper`` (80 epochs over a full 2,048-frame batch),
+split into its parts, against a plain-PyTorch floor of the same arithmetic.
+
+    python benchmarks/update.py                     # 1 thread (the sweep's setting), 5 updates each
+    python benchmarks/update.py --threads 2 --updates 3 --compile
+
+Variants, alternated update by update, on the same synthetic batch (the cost of the
+arithmetic does not depend on the values) and the recipe's own models:
+
+- ``recipe``: the recipe's epoch body (``ClipPPOLoss`` forward, sum of the loss terms,
+  finiteness guard, backward, grad clip per network, Adam, the per-epoch logging reads);
+- ``recipe, compiled loss``: the same with ``torch.compile(loss_module)`` (``--compile``);
+- ``plain torch``: the same networks, loss and optimiser written as bare tensor code
+  (no TensorDict, no distribution object): the floor any library pays.
+
+Prints ms per update (median, min, max) and, for the recipe, the split of an epoch into
+forward / backward / clip / step / logging reads.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import torch
+from omegaconf import OmegaConf
+from tensordict import TensorDict
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "recipes"))
+
+from factories import make_actor, make_critic, make_env, make_loss, make_obs_norm  # noqa: E402
+
+BATCH = 2048
+
+
+def build(seed: int = 0, activation: str = "tanh"):
+    cfg = OmegaConf.load(ROOT / "configs" / "config.yaml")
+    for part in ("experiment/paper.yaml", "loss/clip_ppo.yaml"):
+        extra = OmegaConf.load(ROOT / "configs" / part)
+        if part.startswith("loss"):
+            extra = OmegaConf.create({"loss": extra})
+        cfg = OmegaConf.merge(cfg, extra)
+    cfg.policy.activation = cfg.critic.activation = activation
+    torch.manual_seed(seed)
+    env = make_env("Walker2d-v5", 1, 512)
+    obs_norm = make_obs_norm(env)
+    actor = make_actor(cfg.policy, env, obs_norm)
+    critic = make_critic(cfg.critic, env, obs_norm)
+    obs_dim = env.observation_spec["observation"].shape[-1]
+    act_dim = env.full_action_spec_unbatched["action"].shape[-1]
+    env.close()
+    loss = make_loss(cfg.loss, actor, critic)
+    g = torch.Generator().manual_seed(seed)
+    obs = torch.randn(BATCH, obs_dim, generator=g)
+    with torch.no_grad():
+        td = actor(TensorDict({"observation": obs}, [BATCH]))
+    batch = TensorDict(
+        {
+            "observation": obs,
+            "action": td["loc"] + td["scale"] * torch.randn(BATCH, act_dim, generator=g),
+            "advantage": torch.randn(BATCH, 1, generator=g),
+            "value_target": torch.randn(BATCH, 1, generator=g),
+        },
+        [BATCH],
+    )
+    with torch.no_grad():
+        dist = actor.get_dist(batch.clone())
+        batch["action_log_prob"] = dist.log_prob(batch["action"])
+    return cfg, actor, critic, loss, batch
+
+
+def recipe_update(cfg, actor, critic, loss_module, batch, optim, timings=None):
+    """The epoch body of recipes/ppo_ue.py, optionally timing its parts."""
+    clip_groups = [list(actor.parameters()), list(critic.parameters())]
+    keys = [k for k in ("loss_objective", "loss_critic", "kl_approx", "clip_fraction", "entropy")]
+    clock = time.perf_counter
+    for _ in range(cfg.optim.epochs):
+        t0 = clock()
+        terms = loss_module(batch)
+        total = sum(v for k, v in terms.items() if k.startswith("loss_"))
+        if not torch.isfinite(total.detach()).all():
+            raise RuntimeError("non-finite loss")
+        t1 = clock()
+        optim.zero_grad()
+        total.backward()
+        t2 = clock()
+        for params in clip_groups:
+            torch.nn.utils.clip_grad_norm_(params, cfg.optim.max_grad_norm)
+        t3 = clock()
+        optim.step()
+        t4 = clock()
+        for key in keys:
+            if key in terms.keys():
+                terms[key].detach().mean().item()
+        t5 = clock()
+        if timings is not None:
+            for name, dt in zip(
+                ("forward", "backward", "clip", "step", "logging reads"),
+                (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4),
+            ):
+                timings[name] = timings.get(name, 0.0) + dt
+
+
+def plain_update(cfg, actor, critic, batch, optim):
+    """The same update as bare tensor code: the floor."""
+    loc_net = actor.module[0].module  # Sequential(obs_norm, mlp, scale)
+    value_net = critic.module
+    obs, action = batch["observation"], batch["action"]
+    old_logp = batch["action_log_prob"]
+    adv = batch["advantage"].squeeze(-1)
+    target = batch["value_target"]
+    clip = float(cfg.loss.clip_epsilon)
+    params = [list(actor.parameters()), list(critic.parameters())]
+    for _ in range(cfg.optim.epochs):
+        loc, scale = loc_net(obs)
+        logp = torch.distributions.Normal(loc, scale, validate_args=False).log_prob(action).sum(-1)
+        ratio = (logp - old_logp).exp()
+        a = (adv - adv.mean()) / adv.std().clamp_min(1e-6)
+        objective = -torch.min(ratio * a, ratio.clamp(1 - clip, 1 + clip) * a).mean()
+        critic_loss = float(cfg.loss.critic_coeff) * (value_net(obs) - target).pow(2).mean()
+        optim.zero_grad()
+        (objective + critic_loss).backward()
+        for group in params:
+            torch.nn.utils.clip_grad_norm_(group, cfg.optim.max_grad_norm)
+        optim.step()
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--updates", type=int, default=5)
+    parser.add_argument("--compile", action="store_true", help="also time a compiled loss")
+    parser.add_argument(
+        "--activation", default="tanh", help="policy/critic activation (tanh, tanh_torch, ...)"
+    )
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+
+    cfg, actor, critic, loss_module, batch = build(activation=args.activation)
+    optim = torch.optim.Adam(
+        loss_module.parameters(), lr=cfg.optim.lr, eps=cfg.optim.adam_eps, fused=True
+    )
+    variants = {
+        "recipe": lambda: recipe_update(cfg, actor, critic, loss_module, batch, optim),
+        "plain torch": lambda: plain_update(cfg, actor, critic, batch, optim),
+    }
+    if args.compile:
+        compiled = torch.compile(loss_module)
+        start = time.perf_counter()
+        recipe_update(cfg, actor, critic, compiled, batch, optim)
+        print(f"compile + first update: {time.perf_counter() - start:.1f} s")
+        variants["recipe, compiled loss"] = lambda: recipe_update(
+            cfg, actor, critic, compiled, batch, optim
+        )
+    for fn in variants.values():  # warm-up
+        fn()
+    times: dict[str, list[float]] = {name: [] for name in variants}
+    for _ in range(args.updates):
+        for name, fn in variants.items():
+            start = time.perf_counter()
+            fn()
+            times[name].append((time.perf_counter() - start) * 1e3)
+    split: dict[str, float] = {}
+    recipe_update(cfg, actor, critic, loss_module, batch, optim, timings=split)
+
+    print(
+        f"\n{torch.get_num_threads()} thread(s), activation {args.activation}, {args.updates} updates of "
+        f"{cfg.optim.epochs} epochs x {BATCH} samples\n"
+    )
+    print("| variant | ms/update median | min | max |\n|---|---:|---:|---:|")
+    for name, values in times.items():
+        print(
+            f"| {name} | {statistics.median(values):.0f} | {min(values):.0f} | {max(values):.0f} |"
+        )
+    whole = sum(split.values())
+    print("\n| recipe epoch part | ms/update | share |\n|---|---:|---:|")
+    for name, value in split.items():
+        print(f"| {name} | {value * 1e3:.0f} | {value / whole:.0%} |")
+
+
+if __name__ == "__main__":
+    main()
