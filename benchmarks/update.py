@@ -3,6 +3,7 @@ split into its parts, against a plain-PyTorch floor of the same arithmetic.
 
     python benchmarks/update.py                     # 1 thread (the sweep's setting), 5 updates each
     python benchmarks/update.py --threads 2 --updates 3 --compile
+    python benchmarks/update.py --versus tanh_torch     # FastTanh against nn.Tanh
 
 Variants, alternated update by update, on the same synthetic batch (the cost of the
 arithmetic does not depend on the values) and the recipe's own models:
@@ -137,6 +138,7 @@ def main() -> None:
     parser.add_argument(
         "--activation", default="tanh", help="policy/critic activation (tanh, tanh_torch, ...)"
     )
+    parser.add_argument("--versus", default=None, help="a second activation, alternated")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
 
@@ -145,15 +147,28 @@ def main() -> None:
         loss_module.parameters(), lr=cfg.optim.lr, eps=cfg.optim.adam_eps, fused=True
     )
     variants = {
-        "recipe": lambda: recipe_update(cfg, actor, critic, loss_module, batch, optim),
-        "plain torch": lambda: plain_update(cfg, actor, critic, batch, optim),
+        f"recipe ({args.activation})": lambda: recipe_update(
+            cfg, actor, critic, loss_module, batch, optim
+        ),
+        f"plain torch ({args.activation})": lambda: plain_update(cfg, actor, critic, batch, optim),
     }
+    if args.versus:  # the same with another activation, alternated with the above
+        cfg2, actor2, critic2, loss2, batch2 = build(activation=args.versus)
+        optim2 = torch.optim.Adam(
+            loss2.parameters(), lr=cfg.optim.lr, eps=cfg.optim.adam_eps, fused=True
+        )
+        variants[f"recipe ({args.versus})"] = lambda: recipe_update(
+            cfg2, actor2, critic2, loss2, batch2, optim2
+        )
+        variants[f"plain torch ({args.versus})"] = lambda: plain_update(
+            cfg2, actor2, critic2, batch2, optim2
+        )
     if args.compile:
         compiled = torch.compile(loss_module)
         start = time.perf_counter()
         recipe_update(cfg, actor, critic, compiled, batch, optim)
         print(f"compile + first update: {time.perf_counter() - start:.1f} s")
-        variants["recipe, compiled loss"] = lambda: recipe_update(
+        variants[f"recipe ({args.activation}), compiled loss"] = lambda: recipe_update(
             cfg, actor, critic, compiled, batch, optim
         )
     for fn in variants.values():  # warm-up
@@ -168,7 +183,7 @@ def main() -> None:
     recipe_update(cfg, actor, critic, loss_module, batch, optim, timings=split)
 
     print(
-        f"\n{torch.get_num_threads()} thread(s), activation {args.activation}, {args.updates} updates of "
+        f"\n{torch.get_num_threads()} thread(s), {args.updates} updates of "
         f"{cfg.optim.epochs} epochs x {BATCH} samples\n"
     )
     print("| variant | ms/update median | min | max |\n|---|---:|---:|---:|")
@@ -177,7 +192,7 @@ def main() -> None:
             f"| {name} | {statistics.median(values):.0f} | {min(values):.0f} | {max(values):.0f} |"
         )
     whole = sum(split.values())
-    print("\n| recipe epoch part | ms/update | share |\n|---|---:|---:|")
+    print(f"\n| recipe ({args.activation}) epoch part | ms/update | share |\n|---|---:|---:|")
     for name, value in split.items():
         print(f"| {name} | {value * 1e3:.0f} | {value / whole:.0%} |")
 

@@ -167,7 +167,9 @@ def make_critic(critic_cfg, env, obs_norm: RunningObsNorm | None = None) -> Valu
 def make_loss(loss_cfg, actor, critic):
     """The configured on-policy loss, given the bare actor (never the gate)."""
     name = loss_cfg.name
-    common = {"actor_network": actor, "critic_network": critic}
+    # functional=False: the loss calls the modules themselves instead of swapping their
+    # parameters in at every call (same values, ~5 % faster per update; benchmarks/update.py)
+    common = {"actor_network": actor, "critic_network": critic, "functional": False}
     entropy = {
         "entropy_bonus": float(loss_cfg.get("entropy_coeff", 0.0)) > 0,
         "entropy_coeff": float(loss_cfg.get("entropy_coeff", 0.0)),
