@@ -50,6 +50,7 @@ from run_io import (  # noqa: E402
     check_compatible,
     finished_by_tables,
     load_checkpoint,
+    provenance,
     rng_state,
     save_checkpoint,
     set_rng_state,
@@ -168,9 +169,11 @@ def train(cfg: DictConfig, run_dir: Path) -> None:
     frames, iteration, wall_before = 0, 0, 0.0
     next_eval, next_ckpt = cfg.eval.interval, cfg.checkpoint.interval
     metrics, tests = CSVTable(run_dir / "metrics.csv"), CSVTable(run_dir / "test.csv")
+    starts = CSVTable(run_dir / "provenance.csv")  # one row per start: commit, machine, versions
     if state is None:  # a fresh run: drop CSVs left by a run killed before its first checkpoint
         metrics.clear()
         tests.clear()
+        starts.clear()
     else:
         try:
             gate.load_state_dict(state["gate"])
@@ -185,6 +188,7 @@ def train(cfg: DictConfig, run_dir: Path) -> None:
         metrics.truncate("iteration", iteration)
         tests.truncate("frames", frames)
         set_rng_state(state["rng"])
+    starts.write(provenance(frames))
     logger = get_logger(
         cfg.logger.backend,
         logger_name=str(run_dir / "logs"),

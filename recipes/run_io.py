@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import csv
+import datetime
 import os
+import platform
 import random
+import subprocess
 from pathlib import Path
 from typing import Any
 
@@ -88,6 +91,41 @@ def finished_by_tables(run_dir: Path, total_frames: int, horizon: int) -> bool:
     return end >= total_frames and any(
         int(r["frames"]) == end and int(r["horizon"]) == horizon for r in tests
     )
+
+
+def provenance(frames: int) -> dict[str, Any]:
+    """What a (re)start of a run ran on: UTC time, frames so far, the git commit of this
+    checkout (``+dirty`` when tracked files differ from it), the machine, and versions."""
+    import gymnasium
+    import mujoco
+    import torchrl
+
+    root = Path(__file__).resolve().parents[1]
+
+    def git(*args: str) -> str:
+        try:
+            out = subprocess.run(
+                ["git", *args], cwd=root, capture_output=True, text=True, timeout=10
+            )
+        except (OSError, subprocess.SubprocessError):
+            return ""
+        return out.stdout.strip() if out.returncode == 0 else ""
+
+    commit = git("rev-parse", "--short", "HEAD") or "unknown"
+    if commit != "unknown" and git("status", "--porcelain", "--untracked-files=no"):
+        commit += "+dirty"
+    return {
+        "started": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
+        "frames": frames,
+        "commit": commit,
+        "host": platform.node(),
+        "cpus": os.cpu_count(),
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "torchrl": torchrl.__version__,
+        "gymnasium": gymnasium.__version__,
+        "mujoco": mujoco.__version__,
+    }
 
 
 def rng_state() -> dict[str, Any]:
