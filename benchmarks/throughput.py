@@ -77,6 +77,9 @@ def run_measured(cmd: list[str]) -> tuple[subprocess.CompletedProcess, int]:
     return result, peak
 
 
+PHASES: dict[str, list[dict[str, float]]] = {}  # recipe contender -> per-run phase medians
+
+
 def recipe(uncertainty: float, frames: int, workdir: Path, tag: str) -> tuple[float, int]:
     run_dir = workdir / tag
     cmd = [
@@ -85,10 +88,16 @@ def recipe(uncertainty: float, frames: int, workdir: Path, tag: str) -> tuple[fl
         f"eval.interval={10**9}", f"checkpoint.interval={10**9}", f"hydra.run.dir={run_dir}",
     ]  # fmt: skip
     _, peak = run_measured(cmd)
-    last = (run_dir / "metrics.csv").read_text().strip().splitlines()
-    header, row = last[0].split(","), last[-1].split(",")
-    values = dict(zip(header, row, strict=True))
-    return int(values["frames"]) / float(values["wall_time"]), peak
+    lines = (run_dir / "metrics.csv").read_text().strip().splitlines()
+    header = lines[0].split(",")
+    rows = [dict(zip(header, line.split(","), strict=True)) for line in lines[1:]]
+    PHASES.setdefault(f"recipe U={uncertainty}", []).append(
+        {
+            phase: statistics.median(float(r[f"time_{phase}"]) for r in rows[1:] or rows)
+            for phase in ("collect", "update", "sync")
+        }
+    )
+    return int(rows[-1]["frames"]) / float(rows[-1]["wall_time"]), peak
 
 
 def contender(which: str, frames: int, n_envs: int) -> tuple[float, int]:
@@ -205,6 +214,17 @@ def main(argv: list[str] | None = None) -> None:
         f"({gate_cost['gate_us'] / gate_cost['bare_us']:.2f}x): the gate's own cost, free of "
         "learning dynamics."
     )
+    lines += [
+        "",
+        "| recipe: ms per 2,048-frame iteration (median) | collection | GAE + epochs | rest |",
+        "|---|---:|---:|---:|",
+    ]
+    for name, runs in PHASES.items():
+        med_phase = {p: statistics.median(r[p] for r in runs) * 1e3 for p in runs[0]}
+        lines.append(
+            f"| {name} | {med_phase['collect']:.0f} | {med_phase['update']:.0f} "
+            f"| {med_phase['sync']:.0f} |"
+        )
     for name in skipped:
         lines.append(f"Skipped: {name}.")
     table = "\n".join(lines)
