@@ -12,7 +12,8 @@ Contenders run in fresh processes, alternating, ``--repeats`` times each:
 - ``raw stepping``: gymnasium ``SyncVectorEnv`` with random actions, no learning (the ceiling);
 
 and, as a controlled measurement of the gate alone, the policy forward time of the bare actor
-and of the gate on the same observations.
+and of the gate on the same observations. Ratios are given of the medians and paired (the
+median over rounds of the ratio within a round, robust to the machine's drift between rounds).
 
 frames/s counts only the training loop (not imports, not the final evaluation);
 peak memory is the largest summed resident set of the contender's process tree.
@@ -195,15 +196,22 @@ def main(argv: list[str] | None = None) -> None:
             f"| {peaks[name] / 2**20:.0f} |"
         )
     ours = med["recipe U=0.96"]
-    ratios = [("recipe U=0.96 / recipe U=1.0", ours / med["recipe U=1.0"], 0.95)]
+    pairs = [("recipe U=1.0", 0.95, "")]
     sb3 = [name for name in med if name.startswith("SB3")]
     if sb3:
-        best = max(sb3, key=med.get)
-        ratios.append((f"recipe U=0.96 / {best} (the better SB3)", ours / med[best], 2.0))
-    raw = next(name for name in med if name.startswith("raw"))
-    ratios.append((f"recipe U=0.96 / {raw}", ours / med[raw], 0.5))
-    lines += ["", "| ratio | value | target |", "|---|---:|---:|"]
-    lines += [f"| {name} | {value:.2f} | ≥ {target} |" for name, value, target in ratios]
+        pairs.append((max(sb3, key=med.get), 2.0, " (the better SB3)"))
+    pairs.append((next(name for name in med if name.startswith("raw")), 0.5, ""))
+    lines += [
+        "",
+        "| ratio | of medians | paired (median of per-round ratios) | target |",
+        "|---|---:|---:|---:|",
+    ]
+    for other, target, note in pairs:
+        paired = statistics.median(a / b for a, b in zip(fps["recipe U=0.96"], fps[other]))
+        lines.append(
+            f"| recipe U=0.96 / {other}{note} | {ours / med[other]:.2f} | {paired:.2f} "
+            f"| ≥ {target} |"
+        )
     lines.append("")
     lines.append(
         f"1M frames of `experiment=paper` at the median rate: {1e6 / ours / 60:.1f} min (target ≤ 5)."

@@ -130,9 +130,20 @@ def per_run_table(
                 "train_final": float(m.train_return.tail(SMOOTH).mean()),
                 "frames_to_level": frames_to_level(r, level),
                 "pu": float(m.posterior_uncertainty.iloc[SKIP_PU:].mean()),
+                "wall_min": float(m.wall_time.iloc[-1]) / 60 if "wall_time" in m else math.nan,
+                "commits": _commits(r.path),
             }
         )
     return pd.DataFrame(rows)
+
+
+def _commits(path: Path) -> str:
+    """The commits a run ran on, in order (from the recipe's provenance.csv; '' without one)."""
+    try:
+        starts = pd.read_csv(path / "provenance.csv", dtype=str)
+    except (OSError, pd.errors.EmptyDataError, KeyError):
+        return ""
+    return " ".join(dict.fromkeys(starts.get("commit", pd.Series(dtype=str)).dropna()))
 
 
 def fmt(x: float, digits: int = 0) -> str:

@@ -15,7 +15,7 @@ def test_throughput_benchmark_produces_the_table(tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     for row in ("| recipe U=0.96 |", "| recipe U=1.0 |", "| raw stepping x4 |"):
         assert row in proc.stdout
-    assert "recipe U=0.96 / recipe U=1.0" in proc.stdout
+    assert "recipe U=0.96 / recipe U=1.0" in proc.stdout and "paired" in proc.stdout
     assert "Policy forward per vector step" in proc.stdout and "UncertaintyGate" in proc.stdout
     assert "ms per 2,048-frame iteration" in proc.stdout
     report = out.read_text()

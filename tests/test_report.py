@@ -35,8 +35,12 @@ def write_run(root: Path, u: float, seed: int, rng, *, iterations=10, failed=Fal
             "frames": frames,
             "train_return": train,
             "posterior_uncertainty": pu,
+            "wall_time": frames / 100.0,
         }  # fmt: skip
     ).to_csv(run / "metrics.csv", index=False)
+    if seed == 0:  # started on one commit, resumed on another
+        pd.DataFrame({"started": ["t0", "t1"], "frames": [0, BATCH], "commit": ["abc1234", "def5678"]}
+                     ).to_csv(run / "provenance.csv", index=False)  # fmt: skip
     if iterations * BATCH >= TOTAL:
         test = TRUE_TEST[u] + rng.normal(0, 40)
         pd.DataFrame(
@@ -120,6 +124,14 @@ def test_reported_iqm_and_ci_match_an_independent_computation(sweep):
         low, high = stats.bootstrap_ci(x)
         label = "PPO (U=1)" if u == 1.0 else f"U={u:g}"
         assert f"| {label} | {len(x)} | {expected:,.0f} [{low:,.0f}, {high:,.0f}] |" in report
+
+
+def test_per_run_table_has_wall_time_and_commits(sweep):
+    root, _ = sweep
+    per_run = pd.read_csv(root / "per_run.csv", keep_default_na=False)
+    assert np.allclose(per_run.wall_min.astype(float), 10 * BATCH / 100.0 / 60)
+    assert set(per_run[per_run.seed == 0].commits) == {"abc1234 def5678"}
+    assert set(per_run[per_run.seed != 0].commits) == {""}
 
 
 def test_claims_checked_with_verdicts(sweep):
