@@ -46,3 +46,12 @@ def test_mlp_with_fast_tanh_matches_nn_tanh(dtype):
     ref(x).square().sum().backward()
     for a, b in zip(fast.parameters(), ref.parameters(), strict=True):
         assert torch.allclose(a.grad, b.grad, atol=1e-3 if dtype == torch.float32 else 1e-9)
+
+
+def test_no_grad_path_gives_the_same_values_as_the_autograd_path():
+    x = torch.randn(16, 64)
+    with torch.no_grad():
+        plain = fast_tanh(x)
+    tracked = fast_tanh(x.clone().requires_grad_())
+    assert tracked.grad_fn is not None and plain.grad_fn is None
+    assert torch.equal(plain, tracked.detach())

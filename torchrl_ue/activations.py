@@ -19,15 +19,14 @@ __all__ = ["FastTanh", "fast_tanh"]
 
 
 class _SigmoidTanh(torch.autograd.Function):
-    generate_vmap_rule = True
-
+    # ctx-in-forward style on purpose: with a separate setup_context, Function.apply binds
+    # arguments through inspect.signature on every call (~30 us, more than the kernel itself
+    # on a collector's small batches)
     @staticmethod
-    def forward(x: torch.Tensor) -> torch.Tensor:
-        return torch.sigmoid(x * 2).mul_(2).sub_(1)
-
-    @staticmethod
-    def setup_context(ctx, inputs, output) -> None:
-        ctx.save_for_backward(output)
+    def forward(ctx, x: torch.Tensor) -> torch.Tensor:
+        y = _sigmoid_tanh(x)
+        ctx.save_for_backward(y)
+        return y
 
     @staticmethod
     def backward(ctx, grad: torch.Tensor) -> torch.Tensor:
@@ -35,15 +34,25 @@ class _SigmoidTanh(torch.autograd.Function):
         return torch.ops.aten.tanh_backward(grad, y)
 
 
+def _sigmoid_tanh(x: torch.Tensor) -> torch.Tensor:
+    return torch.sigmoid(x * 2).mul_(2).sub_(1)
+
+
 def fast_tanh(x: torch.Tensor) -> torch.Tensor:
     """``tanh(x)`` through the sigmoid kernel; differentiable.
+
+    Without autograd (``torch.no_grad()``, inference mode, or an input that needs no
+    gradient) it is three plain tensor ops: the autograd function's per-call cost is kept
+    for training.
 
     Examples:
         >>> x = torch.linspace(-20, 20, 1001)
         >>> bool(torch.allclose(fast_tanh(x), torch.tanh(x), atol=3e-7, rtol=0))
         True
     """
-    return _SigmoidTanh.apply(x)
+    if x.requires_grad and torch.is_grad_enabled():
+        return _SigmoidTanh.apply(x)
+    return _sigmoid_tanh(x)
 
 
 class FastTanh(nn.Module):
