@@ -106,6 +106,23 @@ def missing_runs(runs: list[Run], uncertainties, seeds) -> list[tuple[float, int
     return [(u, s) for u, s in itertools.product(uncertainties, seeds) if (u, s) not in present]
 
 
+def _missing_rows(missing: list[tuple[float, int]]) -> list[tuple[float, str, str]]:
+    """Missing runs as (U, seed label, note) rows, consecutive seeds of one U in one row."""
+    rows = []
+    for u, group in itertools.groupby(sorted(missing), key=lambda m: m[0]):
+        seeds = [s for _, s in group]
+        start = 0
+        for i in range(1, len(seeds) + 1):
+            if i == len(seeds) or seeds[i] != seeds[i - 1] + 1:
+                first, last = seeds[start], seeds[i - 1]
+                if first == last:
+                    rows.append((u, f"seed={first}", ""))
+                else:
+                    rows.append((u, f"seeds={first}–{last}", f" ({last - first + 1} runs)"))
+                start = i
+    return rows
+
+
 def smoothed_train(run: Run) -> pd.Series:
     return run.metrics.train_return.rolling(SMOOTH, min_periods=1).mean()
 
@@ -270,7 +287,10 @@ def write_report(
     if flagged or missing:
         lines += ["| run | status | note |", "|---|---|---|"]
         lines += [f"| `{r.path.name}` | {r.status} | {'; '.join(r.notes)} |" for r in flagged]
-        lines += [f"| U={u:g} seed={s} | missing | no run directory |" for u, s in missing]
+        lines += [
+            f"| U={u:g} {seeds} | missing | no run directory{note} |"
+            for u, seeds, note in _missing_rows(missing)
+        ]
         lines.append("")
     if not complete:
         lines.append("No complete run yet: nothing to report.")
@@ -381,12 +401,34 @@ def write_report(
         "",
         "Figures: `training_return.png`, `test_return.png`, `posterior_uncertainty.png` (and PDF).",
     ]
+    lines += _per_run_section(table, horizon, extra)
     plot_training(complete, us, out)
     plot_test(table, us, horizon, out)
     plot_pu(table, us, out)
     table.to_csv(out / "per_run.csv", index=False)
     (out / "REPORT.md").write_text("\n".join(lines) + "\n")
     return out / "REPORT.md"
+
+
+def _per_run_section(table: pd.DataFrame, horizon: int, extra: int | None) -> list[str]:
+    """One row per complete run: its numbers, training wall time and the commits it ran on."""
+    extra_col = extra and table.test_extra.notna().any()
+    head = f"| run | test return (h {horizon}) |" + (f" h {extra} |" if extra_col else "")
+    lines = [
+        "",
+        "## Per run",
+        "",
+        head + " final training return | PU | training wall time (min) | commits |",
+        "|---|---:|" + ("---:|" if extra_col else "") + "---:|---:|---:|---|",
+    ]
+    for row in table.sort_values(["U", "seed"]).itertuples():
+        cells = [f"U={row.U:g} seed={row.seed}", fmt(row.test, 1)]
+        if extra_col:
+            cells.append(fmt(row.test_extra, 1))
+        cells += [fmt(row.train_final, 1), f"{row.pu:.3f}", fmt(row.wall_min, 1)]
+        cells.append(" ".join(f"`{c}`" for c in row.commits.split()) or "—")
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -132,6 +132,28 @@ def test_per_run_table_has_wall_time_and_commits(sweep):
     assert np.allclose(per_run.wall_min.astype(float), 10 * BATCH / 100.0 / 60)
     assert set(per_run[per_run.seed == 0].commits) == {"abc1234 def5678"}
     assert set(per_run[per_run.seed != 0].commits) == {""}
+    report = (root / "REPORT.md").read_text()
+    section = report.split("## Per run")[1]
+    rows = [line for line in section.splitlines() if line.startswith("| U=")]
+    assert len(rows) == 45  # every complete run, none of the flagged ones
+    u08 = per_run[(per_run.U == 0.8) & (per_run.seed == 0)].iloc[0]
+    assert rows[0] == (
+        f"| U=0.8 seed=0 | {u08.test:,.1f} | {u08.test_extra:,.1f} | {u08.train_final:,.1f} | "
+        f"{u08.pu:.3f} | 3.4 | `abc1234` `def5678` |"
+    )
+    assert rows[1].endswith("| 3.4 | — |")
+
+
+def test_missing_runs_grouped_by_consecutive_seeds():
+    import report
+
+    missing = [(0.8, 3), (0.8, 4), (0.8, 5), (0.8, 9), (1.0, 0), (0.8, 7)]
+    assert report._missing_rows(missing) == [
+        (0.8, "seeds=3–5", " (3 runs)"),
+        (0.8, "seed=7", ""),
+        (0.8, "seed=9", ""),
+        (1.0, "seed=0", ""),
+    ]
 
 
 def test_claims_checked_with_verdicts(sweep):
