@@ -148,19 +148,21 @@ def per_run_table(
                 "frames_to_level": frames_to_level(r, level),
                 "pu": float(m.posterior_uncertainty.iloc[SKIP_PU:].mean()),
                 "wall_min": float(m.wall_time.iloc[-1]) / 60 if "wall_time" in m else math.nan,
-                "commits": _commits(r.path),
+                "commits": _started_on(r.path, "commit", " "),
+                "cpus": _started_on(r.path, "cpu", "; "),
             }
         )
     return pd.DataFrame(rows)
 
 
-def _commits(path: Path) -> str:
-    """The commits a run ran on, in order (from the recipe's provenance.csv; '' without one)."""
+def _started_on(path: Path, column: str, sep: str) -> str:
+    """The distinct values of a provenance.csv column (the commits a run ran on, its CPUs), in
+    order of the run's starts; '' without the file or the column."""
     try:
         starts = pd.read_csv(path / "provenance.csv", dtype=str)
-    except (OSError, pd.errors.EmptyDataError, KeyError):
+    except (OSError, pd.errors.EmptyDataError):
         return ""
-    return " ".join(dict.fromkeys(starts.get("commit", pd.Series(dtype=str)).dropna()))
+    return sep.join(dict.fromkeys(starts.get(column, pd.Series(dtype=str)).dropna()))
 
 
 def fmt(x: float, digits: int = 0) -> str:
@@ -418,8 +420,8 @@ def _per_run_section(table: pd.DataFrame, horizon: int, extra: int | None) -> li
         "",
         "## Per run",
         "",
-        head + " final training return | PU | training wall time (min) | commits |",
-        "|---|---:|" + ("---:|" if extra_col else "") + "---:|---:|---:|---|",
+        head + " final training return | PU | training wall time (min) | commits | CPU |",
+        "|---|---:|" + ("---:|" if extra_col else "") + "---:|---:|---:|---|---|",
     ]
     for row in table.sort_values(["U", "seed"]).itertuples():
         cells = [f"U={row.U:g} seed={row.seed}", fmt(row.test, 1)]
@@ -427,6 +429,7 @@ def _per_run_section(table: pd.DataFrame, horizon: int, extra: int | None) -> li
             cells.append(fmt(row.test_extra, 1))
         cells += [fmt(row.train_final, 1), f"{row.pu:.3f}", fmt(row.wall_min, 1)]
         cells.append(" ".join(f"`{c}`" for c in row.commits.split()) or "—")
+        cells.append(row.cpus or "—")
         lines.append("| " + " | ".join(cells) + " |")
     return lines
 

@@ -93,6 +93,17 @@ def finished_by_tables(run_dir: Path, total_frames: int, horizon: int) -> bool:
     )
 
 
+def cpu_model() -> str:
+    """The CPU's model name (from ``/proc/cpuinfo``; the platform's processor elsewhere)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown CPU"
+
+
 def provenance(frames: int) -> dict[str, Any]:
     """What a (re)start of a run ran on: UTC time, frames so far, the git commit of this
     checkout (``+dirty`` when tracked files differ from it), the machine, and versions."""
@@ -120,6 +131,7 @@ def provenance(frames: int) -> dict[str, Any]:
         "commit": commit,
         "host": platform.node(),
         "cpus": os.cpu_count(),
+        "cpu": cpu_model(),
         "python": platform.python_version(),
         "torch": torch.__version__,
         "torchrl": torchrl.__version__,

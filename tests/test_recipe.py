@@ -75,7 +75,7 @@ def test_resume_continues_the_run_and_appends(tmp_path):
     assert int(state["scheduler"]["k"]) == 4 and state["frames"] == 1024
     starts = read_csv(tmp_path / "provenance.csv")  # one row per start, at the frames it began
     assert [int(r["frames"]) for r in starts] == [0, 512]
-    assert all(r["commit"] and r["torch"] == torch.__version__ for r in starts)
+    assert all(r["commit"] and r["torch"] == torch.__version__ and r["cpu"] for r in starts)
 
 
 def test_refuses_to_overwrite_an_existing_run(tmp_path):

@@ -39,8 +39,8 @@ def write_run(root: Path, u: float, seed: int, rng, *, iterations=10, failed=Fal
         }  # fmt: skip
     ).to_csv(run / "metrics.csv", index=False)
     if seed == 0:  # started on one commit, resumed on another
-        pd.DataFrame({"started": ["t0", "t1"], "frames": [0, BATCH], "commit": ["abc1234", "def5678"]}
-                     ).to_csv(run / "provenance.csv", index=False)  # fmt: skip
+        pd.DataFrame({"started": ["t0", "t1"], "frames": [0, BATCH], "commit": ["abc1234", "def5678"],
+                      "cpu": ["CPU A", "CPU A"]}).to_csv(run / "provenance.csv", index=False)  # fmt: skip
     if iterations * BATCH >= TOTAL:
         test = TRUE_TEST[u] + rng.normal(0, 40)
         pd.DataFrame(
@@ -139,9 +139,9 @@ def test_per_run_table_has_wall_time_and_commits(sweep):
     u08 = per_run[(per_run.U == 0.8) & (per_run.seed == 0)].iloc[0]
     assert rows[0] == (
         f"| U=0.8 seed=0 | {u08.test:,.1f} | {u08.test_extra:,.1f} | {u08.train_final:,.1f} | "
-        f"{u08.pu:.3f} | 3.4 | `abc1234` `def5678` |"
+        f"{u08.pu:.3f} | 3.4 | `abc1234` `def5678` | CPU A |"
     )
-    assert rows[1].endswith("| 3.4 | — |")
+    assert rows[1].endswith("| 3.4 | — | — |")
 
 
 def test_missing_runs_grouped_by_consecutive_seeds():
