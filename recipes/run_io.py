@@ -104,31 +104,46 @@ def cpu_model() -> str:
     return platform.processor() or "unknown CPU"
 
 
+def _git(*args: str) -> str:
+    try:
+        out = subprocess.run(
+            ["git", *args],
+            cwd=Path(__file__).resolve().parents[1],
+            capture_output=True,
+            text=True,
+            timeout=10,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return ""
+    return out.stdout.strip() if out.returncode == 0 else ""
+
+
+def _checked_out() -> str:
+    commit = _git("rev-parse", "--short", "HEAD") or "unknown"
+    if commit != "unknown" and _git("status", "--porcelain", "--untracked-files=no"):
+        commit += "+dirty"
+    return commit
+
+
+# Taken when this module is imported, i.e. when the process loaded the recipe's code: a
+# sweep's long-lived workers (joblib, submitit) keep running that code whatever HEAD is later.
+LOADED_COMMIT = _checked_out()
+
+
 def provenance(frames: int) -> dict[str, Any]:
-    """What a (re)start of a run ran on: UTC time, frames so far, the git commit of this
-    checkout (``+dirty`` when tracked files differ from it), the machine, and versions."""
+    """What a (re)start of a run ran on: UTC time, frames so far, the git commit whose code
+    this process loaded (``+dirty`` when tracked files differed from it), the checkout's
+    commit at this start (``head``: later than ``commit`` in a sweep worker that outlived
+    commits), the machine, and versions."""
     import gymnasium
     import mujoco
     import torchrl
 
-    root = Path(__file__).resolve().parents[1]
-
-    def git(*args: str) -> str:
-        try:
-            out = subprocess.run(
-                ["git", *args], cwd=root, capture_output=True, text=True, timeout=10
-            )
-        except (OSError, subprocess.SubprocessError):
-            return ""
-        return out.stdout.strip() if out.returncode == 0 else ""
-
-    commit = git("rev-parse", "--short", "HEAD") or "unknown"
-    if commit != "unknown" and git("status", "--porcelain", "--untracked-files=no"):
-        commit += "+dirty"
     return {
         "started": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
         "frames": frames,
-        "commit": commit,
+        "commit": LOADED_COMMIT,
+        "head": _checked_out(),
         "host": platform.node(),
         "cpus": os.cpu_count(),
         "cpu": cpu_model(),

@@ -76,6 +76,7 @@ def test_resume_continues_the_run_and_appends(tmp_path):
     starts = read_csv(tmp_path / "provenance.csv")  # one row per start, at the frames it began
     assert [int(r["frames"]) for r in starts] == [0, 512]
     assert all(r["commit"] and r["torch"] == torch.__version__ and r["cpu"] for r in starts)
+    assert all(r["head"] == r["commit"] for r in starts)  # nothing was committed in between
 
 
 def test_refuses_to_overwrite_an_existing_run(tmp_path):
@@ -132,3 +133,18 @@ def test_minibatches_full_batch_is_the_batch_itself_else_a_partition(recipe_modu
     parts = list(recipe_module.minibatches(flat, 4))
     assert [p.numel() for p in parts] == [4, 4, 2]
     assert sorted(torch.cat([p["x"] for p in parts]).tolist()) == list(range(10))
+
+
+def test_provenance_names_the_loaded_code_not_a_later_checkout(monkeypatch):
+    # a sweep worker imports the recipe once and keeps running that code after new commits:
+    # `commit` is what the process loaded, `head` what the checkout holds at this start
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
+    import run_io
+
+    monkeypatch.setattr(run_io, "_checked_out", lambda: "later00")
+    row = run_io.provenance(4096)
+    assert row["commit"] == run_io.LOADED_COMMIT != "later00"
+    assert row["head"] == "later00" and row["frames"] == 4096
