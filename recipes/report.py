@@ -148,7 +148,7 @@ def per_run_table(
                 "frames_to_level": frames_to_level(r, level),
                 "pu": float(m.posterior_uncertainty.iloc[SKIP_PU:].mean()),
                 "wall_min": float(m.wall_time.iloc[-1]) / 60 if "wall_time" in m else math.nan,
-                "commits": _started_on(r.path, "commit", " "),
+                "commits": _commits(r.path),
                 "cpus": _started_on(r.path, "cpu", "; "),
             }
         )
@@ -163,6 +163,16 @@ def _started_on(path: Path, column: str, sep: str) -> str:
     except (OSError, pd.errors.EmptyDataError):
         return ""
     return sep.join(dict.fromkeys(starts.get(column, pd.Series(dtype=str)).dropna()))
+
+
+def _commits(path: Path) -> str:
+    """The code a run ran on: ``commit`` of its provenance.csv. Files written before the
+    recipe recorded the loaded code (they have no ``head`` column) held the checkout's commit
+    at each start instead: those come back as ``head:<commit>``."""
+    commits = _started_on(path, "commit", " ")
+    if not commits or _started_on(path, "head", " "):
+        return commits
+    return " ".join(f"head:{c}" for c in commits.split())
 
 
 def fmt(x: float, digits: int = 0) -> str:
@@ -428,9 +438,17 @@ def _per_run_section(table: pd.DataFrame, horizon: int, extra: int | None) -> li
         if extra_col:
             cells.append(fmt(row.test_extra, 1))
         cells += [fmt(row.train_final, 1), f"{row.pu:.3f}", fmt(row.wall_min, 1)]
-        cells.append(" ".join(f"`{c}`" for c in row.commits.split()) or "—")
+        commits = [c.split(":", 1) if ":" in c else ("", c) for c in row.commits.split()]
+        cells.append(" ".join(f"{kind} `{c}`".strip() for kind, c in commits) or "—")
         cells.append(row.cpus or "—")
         lines.append("| " + " | ".join(cells) + " |")
+    if "head:" in " ".join(table.commits):
+        lines += [
+            "",
+            "`head X`: a provenance.csv from before the recipe recorded the code it loaded; X is "
+            "the checkout's commit at the run's start, which a sweep's long-lived worker need "
+            "not have been running (`+dirty` there can come from modified result files).",
+        ]
     return lines
 
 

@@ -118,9 +118,13 @@ def _git(*args: str) -> str:
     return out.stdout.strip() if out.returncode == 0 else ""
 
 
+# What the training code is made of: changes elsewhere (results, docs) do not make a run dirty.
+CODE = ("torchrl_ue", "recipes", "configs", "pyproject.toml")
+
+
 def _checked_out() -> str:
     commit = _git("rev-parse", "--short", "HEAD") or "unknown"
-    if commit != "unknown" and _git("status", "--porcelain", "--untracked-files=no"):
+    if commit != "unknown" and _git("status", "--porcelain", "--untracked-files=no", "--", *CODE):
         commit += "+dirty"
     return commit
 

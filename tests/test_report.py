@@ -40,7 +40,11 @@ def write_run(root: Path, u: float, seed: int, rng, *, iterations=10, failed=Fal
     ).to_csv(run / "metrics.csv", index=False)
     if seed == 0:  # started on one commit, resumed on another
         pd.DataFrame({"started": ["t0", "t1"], "frames": [0, BATCH], "commit": ["abc1234", "def5678"],
-                      "cpu": ["CPU A", "CPU A"]}).to_csv(run / "provenance.csv", index=False)  # fmt: skip
+                      "head": ["abc1234", "fff0000"], "cpu": ["CPU A", "CPU A"]}
+                     ).to_csv(run / "provenance.csv", index=False)  # fmt: skip
+    elif seed == 1:  # a provenance.csv of the older format: the checkout's commit, no head
+        pd.DataFrame({"started": ["t0"], "frames": [0], "commit": ["0ld0000+dirty"]}
+                     ).to_csv(run / "provenance.csv", index=False)  # fmt: skip
     if iterations * BATCH >= TOTAL:
         test = TRUE_TEST[u] + rng.normal(0, 40)
         pd.DataFrame(
@@ -131,7 +135,8 @@ def test_per_run_table_has_wall_time_and_commits(sweep):
     per_run = pd.read_csv(root / "per_run.csv", keep_default_na=False)
     assert np.allclose(per_run.wall_min.astype(float), 10 * BATCH / 100.0 / 60)
     assert set(per_run[per_run.seed == 0].commits) == {"abc1234 def5678"}
-    assert set(per_run[per_run.seed != 0].commits) == {""}
+    assert set(per_run[per_run.seed == 1].commits) == {"head:0ld0000+dirty"}
+    assert set(per_run[per_run.seed > 1].commits) == {""}
     report = (root / "REPORT.md").read_text()
     section = report.split("## Per run")[1]
     rows = [line for line in section.splitlines() if line.startswith("| U=")]
@@ -141,7 +146,9 @@ def test_per_run_table_has_wall_time_and_commits(sweep):
         f"| U=0.8 seed=0 | {u08.test:,.1f} | {u08.test_extra:,.1f} | {u08.train_final:,.1f} | "
         f"{u08.pu:.3f} | 3.4 | `abc1234` `def5678` | CPU A |"
     )
-    assert rows[1].endswith("| 3.4 | — | — |")
+    assert rows[1].endswith("| 3.4 | head `0ld0000+dirty` | — |")
+    assert rows[2].endswith("| 3.4 | — | — |")
+    assert "`head X`: a provenance.csv from before" in section
 
 
 def test_missing_runs_grouped_by_consecutive_seeds():
