@@ -111,15 +111,14 @@ def _missing_rows(missing: list[tuple[float, int]]) -> list[tuple[float, str, st
     rows = []
     for u, group in itertools.groupby(sorted(missing), key=lambda m: m[0]):
         seeds = [s for _, s in group]
-        start = 0
-        for i in range(1, len(seeds) + 1):
-            if i == len(seeds) or seeds[i] != seeds[i - 1] + 1:
-                first, last = seeds[start], seeds[i - 1]
-                if first == last:
-                    rows.append((u, f"seed={first}", ""))
-                else:
-                    rows.append((u, f"seeds={first}–{last}", f" ({last - first + 1} runs)"))
-                start = i
+        # a run of consecutive seeds keeps seed - position constant
+        for _, stretch in itertools.groupby(enumerate(seeds), key=lambda t: t[1] - t[0]):
+            stretch = [s for _, s in stretch]
+            first, last = stretch[0], stretch[-1]
+            if first == last:
+                rows.append((u, f"seed={first}", ""))
+            else:
+                rows.append((u, f"seeds={first}–{last}", f" ({last - first + 1} runs)"))
     return rows
 
 
@@ -138,6 +137,7 @@ def per_run_table(
     rows = []
     for r in runs:
         m = r.metrics
+        starts = _provenance(r.path)
         rows.append(
             {
                 "U": r.uncertainty,
@@ -148,29 +148,33 @@ def per_run_table(
                 "frames_to_level": frames_to_level(r, level),
                 "pu": float(m.posterior_uncertainty.iloc[SKIP_PU:].mean()),
                 "wall_min": float(m.wall_time.iloc[-1]) / 60 if "wall_time" in m else math.nan,
-                "commits": _commits(r.path),
-                "cpus": _started_on(r.path, "cpu", "; "),
+                "commits": _commits(starts),
+                "cpus": _distinct(starts, "cpu", "; "),
             }
         )
     return pd.DataFrame(rows)
 
 
-def _started_on(path: Path, column: str, sep: str) -> str:
-    """The distinct values of a provenance.csv column (the commits a run ran on, its CPUs), in
-    order of the run's starts; '' without the file or the column."""
+def _provenance(path: Path) -> pd.DataFrame:
+    """The recipe's provenance.csv, one row per start of the run (empty without one)."""
     try:
-        starts = pd.read_csv(path / "provenance.csv", dtype=str)
+        return pd.read_csv(path / "provenance.csv", dtype=str)
     except (OSError, pd.errors.EmptyDataError):
-        return ""
+        return pd.DataFrame()
+
+
+def _distinct(starts: pd.DataFrame, column: str, sep: str) -> str:
+    """The distinct values of a provenance column, in order of the run's starts ('' without
+    the column)."""
     return sep.join(dict.fromkeys(starts.get(column, pd.Series(dtype=str)).dropna()))
 
 
-def _commits(path: Path) -> str:
+def _commits(starts: pd.DataFrame) -> str:
     """The code a run ran on: ``commit`` of its provenance.csv. Files written before the
     recipe recorded the loaded code (they have no ``head`` column) held the checkout's commit
     at each start instead: those come back as ``head:<commit>``."""
-    commits = _started_on(path, "commit", " ")
-    if not commits or _started_on(path, "head", " "):
+    commits = _distinct(starts, "commit", " ")
+    if not commits or "head" in starts:
         return commits
     return " ".join(f"head:{c}" for c in commits.split())
 
