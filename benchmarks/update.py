@@ -4,6 +4,7 @@ split into its parts, against a plain-PyTorch floor of the same arithmetic.
     python benchmarks/update.py                     # 1 thread (the sweep's setting), 5 updates each
     python benchmarks/update.py --threads 2 --updates 3 --compile
     python benchmarks/update.py --versus tanh_torch     # FastTanh against nn.Tanh
+    python benchmarks/update.py --threads 2 --fused     # FusedClipPPOLoss against ClipPPOLoss
 
 Variants, alternated update by update, on the same synthetic batch (the cost of the
 arithmetic does not depend on the values) and the recipe's own models:
@@ -11,6 +12,8 @@ arithmetic does not depend on the values) and the recipe's own models:
 - ``recipe``: the recipe's epoch body (``ClipPPOLoss`` forward, sum of the loss terms,
   finiteness guard, backward, grad clip per network, Adam, the per-epoch logging reads);
 - ``recipe, compiled loss``: the same with ``torch.compile(loss_module)`` (``--compile``);
+- ``recipe, fused loss``: the same epoch body with ``FusedClipPPOLoss`` (``--fused``; the
+  recipe's default, ``loss.fused=auto``), on copies of the same models;
 - ``plain torch``: the same networks, loss and optimiser written as bare tensor code
   (no TensorDict, no distribution object): the floor any library pays.
 
@@ -38,7 +41,7 @@ from factories import make_actor, make_critic, make_env, make_loss, make_obs_nor
 BATCH = 2048
 
 
-def build(seed: int = 0, activation: str = "tanh"):
+def build(seed: int = 0, activation: str = "tanh", fused: bool = False):
     cfg = OmegaConf.load(ROOT / "configs" / "config.yaml")
     for part in ("experiment/paper.yaml", "loss/clip_ppo.yaml"):
         extra = OmegaConf.load(ROOT / "configs" / part)
@@ -46,6 +49,7 @@ def build(seed: int = 0, activation: str = "tanh"):
             extra = OmegaConf.create({"loss": extra})
         cfg = OmegaConf.merge(cfg, extra)
     cfg.policy.activation = cfg.critic.activation = activation
+    cfg.loss.fused = fused
     torch.manual_seed(seed)
     env = make_env("Walker2d-v5", 1, 512)
     obs_norm = make_obs_norm(env)
@@ -139,6 +143,7 @@ def main() -> None:
         "--activation", default="tanh", help="policy/critic activation (tanh, tanh_torch, ...)"
     )
     parser.add_argument("--versus", default=None, help="a second activation, alternated")
+    parser.add_argument("--fused", action="store_true", help="also time FusedClipPPOLoss")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
 
@@ -162,6 +167,14 @@ def main() -> None:
         )
         variants[f"plain torch ({args.versus})"] = lambda: plain_update(
             cfg2, actor2, critic2, batch2, optim2
+        )
+    if args.fused:
+        cfg3, actor3, critic3, loss3, batch3 = build(activation=args.activation, fused=True)
+        optim3 = torch.optim.Adam(
+            loss3.parameters(), lr=cfg.optim.lr, eps=cfg.optim.adam_eps, fused=True
+        )
+        variants[f"recipe ({args.activation}), fused loss"] = lambda: recipe_update(
+            cfg3, actor3, critic3, loss3, batch3, optim3
         )
     if args.compile:
         compiled = torch.compile(loss_module)

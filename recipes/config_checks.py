@@ -66,6 +66,18 @@ def _choice(cfg, key, choices):
     return _check(cfg, key, lambda v: v in choices, f"one of {', '.join(choices)}")
 
 
+def _unfusable(cfg) -> str:
+    """What in the models FusedClipPPOLoss does not implement ('' if nothing)."""
+    if _get(cfg, "policy.std") != "scheduled":
+        return "a learned std (policy.std=learned)"
+    if _get(cfg, "policy.distribution") != "normal":
+        return f"policy.distribution={_get(cfg, 'policy.distribution')}"
+    for key in ("policy.activation", "critic.activation"):
+        if _get(cfg, key) == "elu":
+            return f"{key}=elu"
+    return ""
+
+
 def _hidden(cfg, key):
     return _check(
         cfg,
@@ -143,6 +155,14 @@ def validate(cfg: DictConfig) -> None:
         _check(
             cfg, "loss.clip_epsilon", lambda v: _is_number(v) and 0 < v < 1, "a number in (0, 1)"
         )
+        fused = _check(
+            cfg, "loss.fused", lambda v: v in (True, False, "auto"), "auto, true or false"
+        )
+        unsupported = _unfusable(cfg)
+        if fused is True and unsupported:
+            raise ConfigError(
+                "loss.fused", True, f"the fused loss cannot run {unsupported}; use auto or false"
+            )
     if loss == "klpen_ppo":
         _positive_number(cfg, "loss.dtarg")
         _positive_number(cfg, "loss.beta")

@@ -7,6 +7,7 @@ algorithm; each function here builds one thing from its slice of the config.
 from __future__ import annotations
 
 import math
+import sys
 from functools import partial
 
 import gymnasium as gym
@@ -28,7 +29,7 @@ from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor, TanhNorm
 from torchrl.objectives import A2CLoss, ClipPPOLoss, KLPENPPOLoss, ReinforceLoss
 
 from normalization import RunningObsNorm
-from torchrl_ue import AnnealedNormalScale, FastTanh
+from torchrl_ue import AnnealedNormalScale, FastTanh, FusedClipPPOLoss
 
 LOSSES = ("clip_ppo", "klpen_ppo", "a2c", "reinforce")
 # "tanh" runs through the sigmoid kernel (torchrl_ue.activations: several times faster than
@@ -182,7 +183,16 @@ def make_loss(loss_cfg, actor, critic):
         "normalize_advantage": bool(loss_cfg.get("normalize_advantage", False)),
     }
     if name == "clip_ppo":
-        return ClipPPOLoss(**ppo, clip_epsilon=float(loss_cfg.clip_epsilon))
+        clip = float(loss_cfg.clip_epsilon)
+        fused = loss_cfg.get("fused", False)
+        if fused is not False:  # "auto" or true: the hand-fused pass, same terms and gradients
+            try:
+                return FusedClipPPOLoss(**ppo, clip_epsilon=clip)
+            except ValueError as err:
+                if fused is True:
+                    raise
+                print(f"loss.fused=auto: using ClipPPOLoss ({err})", file=sys.stderr)
+        return ClipPPOLoss(**ppo, clip_epsilon=clip)
     if name == "klpen_ppo":
         return KLPENPPOLoss(**ppo, dtarg=float(loss_cfg.dtarg), beta=float(loss_cfg.beta))
     if name == "a2c":

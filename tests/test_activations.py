@@ -3,7 +3,17 @@ import torch
 from torch import nn
 from torchrl.modules import MLP
 
-from torchrl_ue.activations import FastTanh, fast_tanh
+from torchrl_ue import activations
+from torchrl_ue.activations import FastTanh, fast_tanh, set_tanh_kernel, tanh_kernel
+
+
+@pytest.fixture(autouse=True, params=["sigmoid", "torch"])
+def kernel(request):
+    """Every test runs under both kernels; the process's own choice is restored after."""
+    before = activations._kernel
+    set_tanh_kernel(request.param)
+    yield request.param
+    activations._kernel = before
 
 
 def test_values_match_torch_tanh_over_the_whole_range():
@@ -55,3 +65,27 @@ def test_no_grad_path_gives_the_same_values_as_the_autograd_path():
     tracked = fast_tanh(x.clone().requires_grad_())
     assert tracked.grad_fn is not None and plain.grad_fn is None
     assert torch.equal(plain, tracked.detach())
+
+
+def test_the_chosen_kernel_is_used(kernel):
+    x = torch.randn(2048, 64)
+    sigmoid_form = torch.sigmoid(x * 2).mul_(2).sub_(1)
+    expected = sigmoid_form if kernel == "sigmoid" else torch.tanh(x)
+    assert torch.equal(fast_tanh(x), expected)
+    assert not torch.equal(sigmoid_form, torch.tanh(x))  # the two kernels are distinguishable
+
+
+def test_kernel_choice_by_measurement_and_by_environment(monkeypatch):
+    set_tanh_kernel("auto")
+    assert tanh_kernel() in ("sigmoid", "torch")  # measured once, then kept
+    assert tanh_kernel() == activations._kernel
+    for name in ("sigmoid", "torch"):
+        monkeypatch.setenv(activations.ENV_VAR, name)
+        set_tanh_kernel("auto")
+        assert tanh_kernel() == name
+    monkeypatch.setenv(activations.ENV_VAR, "fastest")
+    set_tanh_kernel("auto")
+    with pytest.raises(ValueError, match="TORCHRL_UE_TANH_KERNEL"):
+        tanh_kernel()
+    with pytest.raises(ValueError, match="sigmoid, torch, auto"):
+        set_tanh_kernel("numpy")

@@ -40,6 +40,12 @@ BAD_CONFIGS = [
     (["advantage.gamma=1.5"], "advantage.gamma=1.5"),
     (["policy.std=fixed"], "policy.std='fixed' is invalid: one of scheduled, learned"),
     (["loss.clip_epsilon=0"], "loss.clip_epsilon=0"),
+    (["loss.fused=maybe"], "loss.fused='maybe' is invalid: auto, true or false"),
+    (
+        ["loss.fused=true", "policy.std=learned"],
+        "the fused loss cannot run a learned std (policy.std=learned); use auto or false",
+    ),
+    (["loss.fused=true", "critic.activation=elu"], "cannot run critic.activation=elu"),
     (["logger.backend=neptune"], "logger.backend='neptune' is invalid: one of csv"),
     (["resume=true"], "holds no checkpoint.pt to resume from"),
 ]

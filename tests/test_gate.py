@@ -184,3 +184,25 @@ def test_gradients_flow_through_sampled_actions():
     out["action_log_prob"].sum().backward()
     assert all(p.grad is not None for p in gate.actor.parameters())
     assert all(q.grad is None for q in gate.prev_actor.parameters())
+
+
+@pytest.mark.parametrize("annealed", [False, True])
+def test_raw_tensor_path_for_independent_normal_equals_the_generic_path(annealed):
+    # an IndependentNormal actor: the gate reads loc and runs the snapshot on raw tensors
+    fast = moved_gate("independent_normal", annealed_scale=annealed)
+    generic = moved_gate("independent_normal", annealed_scale=annealed)
+    generic.load_state_dict(fast.state_dict())
+    generic._head = generic._prev_head = None  # what every other distribution takes
+    assert fast._head is not None and moved_gate("tanh_normal")._head is None
+    td = obs_td(batch=(64,))
+    with set_exploration_type(RANDOM):
+        ratio = fast(td.clone())["ue_ratio"]
+        for gate in (fast, generic):
+            gate.tau.fill_(ratio.median())
+        torch.manual_seed(3)
+        a = fast(td.clone())
+        torch.manual_seed(3)
+        b = generic(td.clone())
+    assert 0 < a["ue_explore"].sum() < 64
+    for key in ("action", "action_log_prob", "ue_ratio", "ue_explore", "loc", "scale"):
+        torch.testing.assert_close(a[key], b[key], rtol=0, atol=1e-6, msg=key)

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import math
+import sys
 
 import pytest
 import torch
 import yaml
 
-from tests.recipe_helpers import read_csv, recipe_module, run_recipe  # noqa: F401
+from tests.recipe_helpers import ROOT, read_csv, recipe_module, run_recipe  # noqa: F401
 
 
 @pytest.mark.parametrize("loss", ["clip_ppo", "klpen_ppo", "a2c", "reinforce"])
@@ -104,7 +105,10 @@ def test_two_collector_workers_with_shared_normalisation(tmp_path):
 
 
 def test_pendulum_with_learned_std_and_tanh_normal(tmp_path):
-    run_recipe(tmp_path, "env=pendulum", "policy.std=learned", "policy.distribution=tanh_normal")
+    proc = run_recipe(
+        tmp_path, "env=pendulum", "policy.std=learned", "policy.distribution=tanh_normal"
+    )
+    assert "loss.fused=auto: using ClipPPOLoss" in proc.stderr  # the fused loss cannot run it
     metrics = read_csv(tmp_path / "metrics.csv")
     assert len(metrics) == 4
     assert all(math.isfinite(float(r["loss_objective"])) for r in metrics)
@@ -148,3 +152,29 @@ def test_provenance_names_the_loaded_code_not_a_later_checkout(monkeypatch):
     row = run_io.provenance(4096)
     assert row["commit"] == run_io.LOADED_COMMIT != "later00"
     assert row["head"] == "later00" and row["frames"] == 4096
+
+
+@pytest.mark.parametrize(
+    "overrides, expected",
+    [
+        ([], "FusedClipPPOLoss"),
+        (["loss.fused=false"], "ClipPPOLoss"),
+        (["policy.activation=relu"], "FusedClipPPOLoss"),
+        (["policy.std=learned"], "ClipPPOLoss"),
+    ],
+)
+def test_loss_fused_auto_takes_the_fused_loss_where_the_models_allow(overrides, expected):
+    from hydra import compose, initialize_config_dir
+
+    sys.path.insert(0, str(ROOT / "recipes"))
+    from factories import make_actor, make_critic, make_env, make_loss, make_obs_norm
+
+    with initialize_config_dir(str(ROOT / "configs"), version_base="1.3"):
+        cfg = compose("config", overrides=["experiment=smoke", *overrides])
+    env = make_env(cfg.env.name, 1, cfg.env.max_episode_steps)
+    norm = make_obs_norm(env)
+    loss = make_loss(
+        cfg.loss, make_actor(cfg.policy, env, norm), make_critic(cfg.critic, env, norm)
+    )
+    env.close()
+    assert type(loss).__name__ == expected

@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import copy
+import math
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import ProbabilisticTensorDictModule, TensorDictModuleBase
+from tensordict.nn import ProbabilisticTensorDictModule, TensorDictModule, TensorDictModuleBase
 from torch import distributions as D
 from torch import nn
 from torchrl.envs.utils import ExplorationType, exploration_type, set_exploration_type
+from torchrl.modules import IndependentNormal
 
 from torchrl_ue.functional import action_distance_ratio
 
@@ -33,6 +35,27 @@ def _dist_module(actor: TensorDictModuleBase) -> ProbabilisticTensorDictModule:
         if isinstance(module, ProbabilisticTensorDictModule):
             return module
     raise TypeError(f"{type(actor).__name__} holds no ProbabilisticTensorDictModule.")
+
+
+def _gaussian_head(actor: TensorDictModuleBase) -> TensorDictModule | None:
+    """The actor's ``TensorDictModule`` computing ``(loc, scale)`` when the actor is that module
+    followed by a default :class:`~torchrl.modules.IndependentNormal` (whose deterministic
+    action is ``loc``), else ``None``. For such actors the gate reads ``loc`` and runs the
+    snapshot's network on raw tensors instead of rebuilding distributions."""
+    modules = getattr(actor, "module", None)
+    if not isinstance(modules, nn.ModuleList) or len(modules) != 2:
+        return None
+    head, dist_module = modules
+    if (
+        type(head) is not TensorDictModule
+        or len(head.out_keys) != 2
+        or not isinstance(dist_module, ProbabilisticTensorDictModule)
+        or dist_module.distribution_class is not IndependentNormal
+        or dist_module.distribution_kwargs
+        or list(dist_module.in_keys) != list(head.out_keys)
+    ):
+        return None
+    return head
 
 
 def _per_state(mask: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
@@ -145,6 +168,8 @@ class UncertaintyGate(TensorDictModuleBase):
         self.out_keys = out_keys
         self.prev_actor = copy.deepcopy(actor).requires_grad_(False)
         self.register_buffer("tau", torch.zeros(()))
+        self._head = _gaussian_head(actor)
+        self._prev_head = _gaussian_head(self.prev_actor)
 
     @torch.no_grad()
     def snapshot_(self) -> None:
@@ -165,6 +190,9 @@ class UncertaintyGate(TensorDictModuleBase):
         ``tensordict`` is written.
         """
         with torch.no_grad():
+            if self._prev_head is not None:  # loc of an IndependentNormal, on raw tensors
+                head = self._prev_head
+                return head.module(*(tensordict.get(k) for k in head.in_keys))[0]
             # the deterministic part alone: it samples nothing, so no interaction-type context
             params = self.prev_actor.det_part(tensordict.select(*self.in_keys))
             return deterministic_action(_dist_module(self.prev_actor).get_dist(params))
@@ -178,8 +206,12 @@ class UncertaintyGate(TensorDictModuleBase):
                 tensordict = self.actor(tensordict)
         else:
             tensordict = self.actor(tensordict)
-        dist = _dist_module(self.actor).get_dist(tensordict)
-        mean_action = deterministic_action(dist)
+        if self._head is not None:
+            dist = None
+            mean_action = tensordict.get(self._head.out_keys[0])
+        else:
+            dist = _dist_module(self.actor).get_dist(tensordict)
+            mean_action = deterministic_action(dist)
         ratio = action_distance_ratio(
             mean_action.detach(), self.previous_action(tensordict), self.eps
         )
@@ -197,12 +229,19 @@ class UncertaintyGate(TensorDictModuleBase):
                     torch.where(
                         _per_state(explore, log_prob),
                         log_prob,
-                        dist.log_prob(mean_action),
+                        self._log_prob_at_mean(tensordict, dist, mean_action),
                     ),
                 )
         tensordict.set(self.ratio_key, ratio)
         tensordict.set(self.explore_key, explore)
         return tensordict
+
+    def _log_prob_at_mean(self, tensordict, dist, mean_action) -> torch.Tensor:
+        if dist is not None:
+            return dist.log_prob(mean_action)
+        # an IndependentNormal's density at its loc: the sum of -log(scale) - log(sqrt(2 pi))
+        scale = tensordict.get(self._head.out_keys[1])
+        return (-scale.log() - math.log(math.sqrt(2 * math.pi))).sum(-1)
 
     def extra_repr(self) -> str:
         return f"tau={self.tau.item():.4g}, eps={self.eps:g}"

@@ -1,0 +1,223 @@
+"""FusedClipPPOLoss computes what ClipPPOLoss computes: the same terms, the same gradients."""
+
+from __future__ import annotations
+
+import copy
+
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import AddStateIndependentNormalScale, TensorDictModule
+from torch import nn
+from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor, TanhNormal, ValueOperator
+from torchrl.objectives import ClipPPOLoss
+
+from torchrl_ue import AnnealedNormalScale, FastTanh, FusedClipPPOLoss, activations
+from torchrl_ue.activations import set_tanh_kernel
+
+OBS, ACT = 5, 3
+
+
+class ParameterFreeNorm(nn.Module):
+    """Stands in for the recipe's observation normaliser: buffers, no parameters."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.register_buffer("loc", torch.linspace(-0.5, 0.5, OBS))
+        self.register_buffer("inv_std", torch.linspace(0.5, 2.0, OBS))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return ((x - self.loc) * self.inv_std).clamp(-10, 10)
+
+
+def models(activation=nn.Tanh, scale=None, distribution=IndependentNormal, seed=0):
+    torch.manual_seed(seed)
+    norm = ParameterFreeNorm()
+    loc_net = MLP(
+        in_features=OBS, out_features=ACT, num_cells=[16, 16], activation_class=activation
+    )
+    scale = scale if scale is not None else AnnealedNormalScale(1000, log_std_init=-0.5)
+    actor = ProbabilisticActor(
+        TensorDictModule(
+            nn.Sequential(norm, loc_net, scale), in_keys=["observation"], out_keys=["loc", "scale"]
+        ),
+        in_keys=["loc", "scale"],
+        distribution_class=distribution,
+        return_log_prob=True,
+    )
+    value_net = MLP(
+        in_features=OBS, out_features=1, num_cells=[16, 16], activation_class=activation
+    )
+    critic = ValueOperator(nn.Sequential(norm, value_net), in_keys=["observation"])
+    return actor, critic
+
+
+def batch_for(actor, shape=(64,), seed=1) -> TensorDict:
+    g = torch.Generator().manual_seed(seed)
+    td = TensorDict({"observation": torch.randn(*shape, OBS, generator=g)}, list(shape))
+    with torch.no_grad():
+        td = actor(td)
+    td["advantage"] = torch.randn(*shape, 1, generator=g)
+    td["value_target"] = torch.randn(*shape, 1, generator=g)
+    # move the policy away from the one that collected, so that some ratios leave the clip range
+    with torch.no_grad():
+        for p in actor.parameters():
+            p.add_(0.3 * torch.randn(p.shape, generator=g))
+    return td
+
+
+def pair(actor, critic, **kwargs):
+    """A ClipPPOLoss and a FusedClipPPOLoss over deep copies of the same models."""
+    options = {
+        "clip_epsilon": 0.2,
+        "entropy_bonus": False,
+        "critic_coeff": 0.5,
+        "loss_critic_type": "l2",
+        "normalize_advantage": True,
+        **kwargs,
+    }
+    a2, c2 = copy.deepcopy((actor, critic))  # one copy of the shared normaliser
+    return (
+        ClipPPOLoss(actor, critic, functional=False, **options),
+        FusedClipPPOLoss(a2, c2, **options),
+    )
+
+
+def total(terms) -> torch.Tensor:
+    return sum(v for k, v in terms.items() if k.startswith("loss_"))
+
+
+@pytest.mark.parametrize("activation", [nn.Tanh, FastTanh, nn.ReLU])
+@pytest.mark.parametrize("critic_type", ["l2", "smooth_l1"])
+def test_fused_terms_and_gradients_match_clip_ppo(activation, critic_type):
+    actor, critic = models(activation)
+    batch = batch_for(actor)
+    reference, fused = pair(actor, critic, loss_critic_type=critic_type)
+    expected, got = reference(batch.clone()), fused(batch.clone())
+    assert set(got.keys()) == set(expected.keys())
+    assert expected["clip_fraction"] > 0.1  # the clipped branch is exercised
+    for key in expected.keys():
+        assert got[key].shape == expected[key].shape, key
+        torch.testing.assert_close(got[key], expected[key], rtol=1e-5, atol=1e-6, msg=key)
+    total(expected).backward()
+    total(got).backward()
+    for (name, p), q in zip(reference.named_parameters(), fused.parameters()):
+        assert p.grad is not None and p.grad.abs().sum() > 0, name
+        torch.testing.assert_close(q.grad, p.grad, rtol=1e-4, atol=1e-6, msg=name)
+
+
+def test_fused_handles_batch_dims_entropy_and_raw_advantage():
+    actor, critic = models()
+    batch = batch_for(actor, shape=(4, 16))
+    options = {"normalize_advantage": False, "entropy_bonus": True, "entropy_coeff": 0.01}
+    reference, fused = pair(actor, critic, **options)
+    expected, got = reference(batch.clone()), fused(batch.clone())
+    for key in expected.keys():
+        torch.testing.assert_close(got[key], expected[key], rtol=1e-5, atol=1e-6, msg=key)
+    # the objective's and the critic loss's upstream gradients are honoured separately
+    (2.0 * expected["loss_objective"] + 3.0 * expected["loss_critic"]).backward()
+    (2.0 * got["loss_objective"] + 3.0 * got["loss_critic"]).backward()
+    for p, q in zip(reference.parameters(), fused.parameters()):
+        torch.testing.assert_close(q.grad, p.grad, rtol=1e-4, atol=1e-6)
+
+
+def test_fused_training_follows_clip_ppo_over_many_updates():
+    actor, critic = models()
+    batch = batch_for(actor, shape=(128,))
+    reference, fused = pair(actor, critic)
+    start = [p.detach().clone() for p in fused.parameters()]
+    optims = [torch.optim.Adam(m.parameters(), lr=1e-3) for m in (reference, fused)]
+    for _ in range(30):
+        for module, optim in zip((reference, fused), optims):
+            optim.zero_grad()
+            total(module(batch)).backward()
+            optim.step()
+    for p, q in zip(reference.parameters(), fused.parameters()):
+        torch.testing.assert_close(q, p, rtol=1e-4, atol=1e-5)
+    assert any(not torch.allclose(p, p0) for p, p0 in zip(fused.parameters(), start))
+
+
+def test_fused_without_grad_gives_the_values_and_no_gradients():
+    actor, critic = models()
+    batch = batch_for(actor)
+    reference, fused = pair(actor, critic)
+    with torch.no_grad():
+        got = fused(batch)
+    torch.testing.assert_close(got["loss_objective"], reference(batch)["loss_objective"])
+    assert not got["loss_objective"].requires_grad
+    assert all(p.grad is None for p in fused.parameters())
+
+
+def test_fused_state_dict_is_clip_ppo_state_dict():
+    actor, critic = models()
+    reference, fused = pair(actor, critic)
+    assert list(fused.state_dict().keys()) == list(reference.state_dict().keys())
+    fused.load_state_dict(reference.state_dict())
+
+
+@pytest.mark.parametrize(
+    "build, kwargs, message",
+    [
+        (lambda: models(activation=nn.ELU), {}, "activations"),
+        (lambda: models(distribution=TanhNormal), {}, "IndependentNormal"),
+        (lambda: models(scale=AddStateIndependentNormalScale(ACT)), {}, "AnnealedNormalScale"),
+        (models, {"clip_value": 0.2}, "clip_value"),
+        (models, {"loss_critic_type": "l1"}, "loss_critic_type"),
+        (models, {"functional": True}, "functional"),
+    ],
+)
+def test_fused_rejects_what_it_cannot_compute(build, kwargs, message):
+    actor, critic = build()
+    with pytest.raises(ValueError, match=message):
+        FusedClipPPOLoss(actor, critic, critic_coeff=0.5, **{"loss_critic_type": "l2", **kwargs})
+
+
+def test_fused_rejects_shared_parameters():
+    actor, _ = models()
+    trunk = actor.module[0].module[1]
+    critic = ValueOperator(
+        nn.Sequential(trunk, nn.Tanh(), nn.Linear(ACT, 1)), in_keys=["observation"]
+    )
+    with pytest.raises(ValueError, match="shared"):
+        FusedClipPPOLoss(actor, critic, critic_coeff=0.5, loss_critic_type="l2")
+
+
+def test_fused_sees_in_place_changes_between_calls():
+    # the prepared batch is reused across epochs: in-place changes to the batch, the
+    # normaliser's statistics or the annealed scale must invalidate it
+    actor, critic = models()
+    batch = batch_for(actor)
+    reference, fused = pair(actor, critic)
+    fused(batch)
+    changes = [
+        lambda m: m.actor_network.module[0].module[0].loc.add_(0.3),  # normaliser statistics
+        lambda m: m.actor_network.module[0].module[2].step(500),  # annealed std
+        lambda m: batch["advantage"].mul_(-2.0),  # the batch itself
+    ]
+    for change in changes:
+        for module in (reference, fused):
+            if change is not changes[-1]:
+                change(module)
+        if change is changes[-1]:
+            change(None)
+        expected, got = reference(batch), fused(batch)
+        for key in ("loss_objective", "loss_critic", "kl_approx"):
+            torch.testing.assert_close(got[key], expected[key], rtol=1e-5, atol=1e-6, msg=key)
+
+
+@pytest.mark.parametrize("kernel", ["sigmoid", "torch"])
+def test_fused_fast_tanh_under_either_kernel(kernel):
+    before = activations._kernel
+    set_tanh_kernel(kernel)
+    try:
+        actor, critic = models(FastTanh)
+        batch = batch_for(actor)
+        reference, fused = pair(actor, critic)
+        expected, got = reference(batch), fused(batch)
+        torch.testing.assert_close(got["loss_objective"], expected["loss_objective"])
+        total(expected).backward()
+        total(got).backward()
+        for p, q in zip(reference.parameters(), fused.parameters()):
+            torch.testing.assert_close(q.grad, p.grad, rtol=1e-4, atol=1e-6)
+    finally:
+        activations._kernel = before

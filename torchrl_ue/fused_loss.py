@@ -1,0 +1,393 @@
+"""A :class:`~torchrl.objectives.ClipPPOLoss` whose forward and backward are written out by hand.
+
+On a CPU, a full-batch PPO epoch of two 64 x 64 MLPs is a few dozen small GEMMs; the rest of
+``ClipPPOLoss`` (TensorDict plumbing, the distribution object, autograd's graph of ~150 small
+ops) costs as much again. :class:`FusedClipPPOLoss` computes the same loss and the same
+gradients from the same parameters as one forward pass and one hand-derived backward pass
+(`benchmarks/update.py`, `docs/performance.md` for the measured gain).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torch import nn
+from torchrl.modules import IndependentNormal
+from torchrl.objectives import ClipPPOLoss
+
+from torchrl_ue.activations import FastTanh, tanh_kernel
+from torchrl_ue.scale import AnnealedNormalScale
+
+__all__ = ["FusedClipPPOLoss"]
+
+_ACTIVATIONS = {nn.Tanh: "tanh", FastTanh: "fast_tanh", nn.ReLU: "relu"}
+# ClipPPOLoss options the fused pass does not implement (each is off when falsy)
+_UNSUPPORTED = (
+    "clip_value",
+    "delay_actor",
+    "max_importance_ratio",
+    "advantage_norm",
+    "normalize_advantage_exclude_dims",
+    "functional",
+)
+
+
+class _MLP:
+    """The leaves of ``Sequential(*parameter-free preprocessing, Linear, act, ..., Linear)``."""
+
+    def __init__(self, module: nn.Module, what: str, *, tail: type | None = None) -> None:
+        leaves = _leaves(module)
+        self.tail = leaves.pop() if tail is not None and leaves else None
+        if tail is not None and not isinstance(self.tail, tail):
+            raise ValueError(
+                f"FusedClipPPOLoss: the {what} must end in {tail.__name__}, "
+                f"got {type(self.tail).__name__}."
+            )
+        first = next((i for i, m in enumerate(leaves) if isinstance(m, nn.Linear)), None)
+        if first is None:
+            raise ValueError(f"FusedClipPPOLoss: the {what} has no nn.Linear layer.")
+        self.pre = leaves[:first]
+        for m in self.pre:
+            if any(True for _ in m.parameters()):
+                raise ValueError(
+                    f"FusedClipPPOLoss: {type(m).__name__} before the {what}'s first layer "
+                    "has parameters; only parameter-free preprocessing (e.g. observation "
+                    "normalisation) is supported."
+                )
+        body = leaves[first:]
+        self.linears = body[0::2]
+        acts = body[1::2]
+        if len(self.linears) != len(acts) + 1 or not all(
+            isinstance(m, nn.Linear) and m.bias is not None for m in self.linears
+        ):
+            raise ValueError(
+                f"FusedClipPPOLoss: the {what} must alternate nn.Linear (with bias) and an "
+                f"activation; got {[type(m).__name__ for m in body]}."
+            )
+        kinds = {_ACTIVATIONS.get(type(m)) for m in acts}
+        if None in kinds or len(kinds) > 1:
+            raise ValueError(
+                f"FusedClipPPOLoss: the {what}'s activations must all be one of "
+                f"{', '.join(c.__name__ for c in _ACTIVATIONS)}; got "
+                f"{sorted({type(m).__name__ for m in acts})}."
+            )
+        self.activation = kinds.pop() if kinds else "tanh"
+        self.params = [p for m in self.linears for p in (m.weight, m.bias)]
+
+    def preprocess(self, x: torch.Tensor) -> torch.Tensor:
+        for m in self.pre:
+            x = m(x)
+        return x
+
+
+def _leaves(module: nn.Module) -> list[nn.Module]:
+    if isinstance(module, nn.Sequential):
+        return [leaf for m in module for leaf in _leaves(m)]
+    return [module]
+
+
+# ----------------------------------------------------------------------------- the kernels
+def _mlp_forward(x: torch.Tensor, params: Sequence[torch.Tensor], activation: str):
+    """Hidden activations and output of the MLP; each hidden layer is one GEMM and one
+    in-place activation."""
+    hidden = []
+    h = x
+    last = len(params) // 2 - 1
+    for i in range(last):
+        w, b = params[2 * i], params[2 * i + 1]
+        if activation == "fast_tanh" and tanh_kernel() == "sigmoid":
+            # tanh(z) = 2 sigmoid(2z) - 1, the 2 folded into the GEMM
+            h = torch.addmm(b, h, w.t(), beta=2, alpha=2).sigmoid_().mul_(2).sub_(1)
+        elif activation != "relu":
+            h = torch.addmm(b, h, w.t()).tanh_()
+        else:
+            h = torch.addmm(b, h, w.t()).relu_()
+        hidden.append(h)
+    out = torch.addmm(params[-1], h, params[-2].t())
+    return hidden, out
+
+
+def _mlp_backward(x, hidden, grad_out, params, activation: str) -> list[torch.Tensor]:
+    """Gradients of ``sum(grad_out * mlp(x))`` for ``params`` (W1, b1, ..., Wn, bn)."""
+    grads: list[torch.Tensor] = []
+    g = grad_out
+    for i in range(len(params) // 2 - 1, -1, -1):
+        inp = hidden[i - 1] if i > 0 else x
+        grads += [g.sum(0), g.t() @ inp]  # db, dW (reversed below)
+        if i > 0:
+            g = g @ params[2 * i]
+            h = hidden[i - 1]
+            g = torch.ops.aten.tanh_backward(g, h) if activation != "relu" else g.mul_(h > 0)
+    return grads[::-1]
+
+
+class _Inputs(NamedTuple):
+    x: torch.Tensor  # actor input after the parameter-free preprocessing, (N, obs)
+    x_critic: torch.Tensor
+    action: torch.Tensor  # (N, act)
+    prev_log_prob: torch.Tensor  # (N,)
+    advantage: torch.Tensor  # standardised if normalize_advantage, (N,)
+    target: torch.Tensor  # value target, (N,)
+    inv_var: torch.Tensor  # 1 / scale^2, (N, act)
+    log_norm: (
+        torch.Tensor
+    )  # sum(log scale) + act/2 log(2 pi): log_prob = -|a-loc|^2_inv_var/2 - this
+    entropy: torch.Tensor  # of the Normal, (N,)
+
+
+class _FusedGradients(torch.autograd.Function):
+    """Hands autograd gradients computed in the forward pass: the actor's scale with the
+    objective's upstream gradient, the critic's with the critic loss's."""
+
+    # ctx-in-forward style: with setup_context, apply() binds arguments through
+    # inspect.signature on every call (torchrl_ue.activations)
+    @staticmethod
+    def forward(ctx, losses: tuple, num_actor: int, *params: torch.Tensor):
+        objective, critic, grads = losses
+        ctx.grads, ctx.num_actor = grads, num_actor
+        return objective, critic
+
+    @staticmethod
+    def backward(ctx, grad_objective: torch.Tensor, grad_critic: torch.Tensor):
+        grads, n = ctx.grads, ctx.num_actor
+        ctx.grads = None  # the engine's references only: AccumulateGrad then takes, not copies
+        out = []
+        for part, upstream in ((grads[:n], grad_objective), (grads[n:], grad_critic)):
+            scale = float(upstream)
+            out += part if scale == 1.0 else [g * scale for g in part]
+        return (None, None, *out)
+
+
+# ----------------------------------------------------------------------------- the loss
+class FusedClipPPOLoss(ClipPPOLoss):
+    r""":class:`~torchrl.objectives.ClipPPOLoss` for a Gaussian MLP actor and an MLP critic, with
+    forward and backward written out by hand.
+
+    Same constructor, same input keys, same output keys and values (within float32 rounding:
+    tested against ``ClipPPOLoss``, loss terms and gradients, in ``tests/test_fused_loss.py``),
+    same ``state_dict`` as ``ClipPPOLoss``; ``loss.backward()`` fills the parameters' ``.grad``
+    as usual. Instead of autograd's graph it runs each network once forward and once backward
+    as plain GEMMs and in-place elementwise ops: the gradient of the clipped surrogate with
+    respect to the action mean is :math:`-\frac{1}{N} r \hat A \, \mathbb{1}[r \hat A \le
+    \operatorname{clip}(r) \hat A] \, (a - \mu) / \sigma^2`, back-propagated through the MLP.
+
+    Supported models (checked at construction, ``ValueError`` otherwise):
+
+    - actor: a :class:`~torchrl.modules.ProbabilisticActor` with an
+      :class:`~torchrl.modules.IndependentNormal` over ``TensorDictModule(Sequential(*pre,
+      MLP, AnnealedNormalScale), in_keys=[obs], out_keys=["loc", "scale"])``;
+    - critic: a ``ValueOperator(Sequential(*pre, MLP), in_keys=[obs])``;
+    - ``pre``: parameter-free modules (observation normalisation); the MLPs alternate
+      ``nn.Linear`` and one of ``nn.Tanh``, :class:`~torchrl_ue.FastTanh`, ``nn.ReLU``;
+      actor and critic share no parameters.
+
+    Not supported: a learned std, ``clip_value``, ``delay_actor``, ``max_importance_ratio``,
+    ``advantage_norm``, a reduction other than ``"mean"``, critic losses other than ``"l2"`` and
+    ``"smooth_l1"``. A batch without an ``advantage`` entry, or with a ``shifted_valid`` mask, is
+    passed to ``ClipPPOLoss.forward`` unchanged.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from tensordict.nn import TensorDictModule
+        >>> from torch import nn
+        >>> from torchrl.modules import IndependentNormal, ProbabilisticActor, ValueOperator
+        >>> from torchrl_ue import AnnealedNormalScale, FusedClipPPOLoss
+        >>> actor = ProbabilisticActor(
+        ...     TensorDictModule(
+        ...         nn.Sequential(nn.Linear(3, 8), nn.Tanh(), nn.Linear(8, 2),
+        ...                       AnnealedNormalScale(1000)),
+        ...         in_keys=["observation"], out_keys=["loc", "scale"]),
+        ...     in_keys=["loc", "scale"], distribution_class=IndependentNormal,
+        ...     return_log_prob=True)
+        >>> critic = ValueOperator(nn.Sequential(nn.Linear(3, 8), nn.Tanh(), nn.Linear(8, 1)),
+        ...                        in_keys=["observation"])
+        >>> loss = FusedClipPPOLoss(actor, critic, entropy_bonus=False, critic_coeff=0.5,
+        ...                         loss_critic_type="l2", normalize_advantage=True)
+        >>> batch = actor(TensorDict({"observation": torch.randn(16, 3)}, [16]))
+        >>> batch["advantage"] = torch.randn(16, 1)
+        >>> batch["value_target"] = torch.randn(16, 1)
+        >>> out = loss(batch)
+        >>> (out["loss_objective"] + out["loss_critic"]).backward()
+        >>> sorted(out.keys())[:4]
+        ['ESS', 'clip_fraction', 'explained_variance', 'kl_approx']
+    """
+
+    def __init__(self, actor_network, critic_network, **kwargs) -> None:
+        for name in _UNSUPPORTED:
+            if kwargs.get(name):
+                raise ValueError(f"FusedClipPPOLoss does not support {name}={kwargs[name]!r}.")
+        kwargs["functional"] = False  # the fused pass reads the modules' own parameters
+        super().__init__(actor_network, critic_network, **kwargs)
+        if self.critic_network is None:
+            raise ValueError("FusedClipPPOLoss needs a critic_network.")
+        if self.reduction != "mean":
+            raise ValueError(f"FusedClipPPOLoss supports reduction='mean', got {self.reduction!r}.")
+        if self.loss_critic_type not in ("l2", "smooth_l1"):
+            raise ValueError(
+                "FusedClipPPOLoss supports loss_critic_type 'l2' and 'smooth_l1', got "
+                f"{self.loss_critic_type!r}."
+            )
+        if self.entropy_bonus and not isinstance(self.entropy_coeff, torch.Tensor):
+            raise ValueError("FusedClipPPOLoss supports one float entropy_coeff.")
+        head, dist_module = self.actor_network.module[0], self.actor_network.module[-1]
+        if (
+            dist_module.distribution_class is not IndependentNormal
+            or dist_module.distribution_kwargs
+        ):
+            raise ValueError(
+                "FusedClipPPOLoss needs an IndependentNormal actor with default arguments, got "
+                f"{dist_module.distribution_class.__name__}({dist_module.distribution_kwargs})."
+            )
+        if len(head.in_keys) != 1 or list(head.out_keys) != ["loc", "scale"]:
+            raise ValueError(
+                "FusedClipPPOLoss needs an actor module with one input key and out_keys "
+                f"['loc', 'scale'], got {head.in_keys} -> {head.out_keys}."
+            )
+        if len(self.critic_network.in_keys) != 1:
+            raise ValueError("FusedClipPPOLoss needs a critic with one input key.")
+        self._actor = _MLP(head.module, "actor", tail=AnnealedNormalScale)
+        self._critic = _MLP(self.critic_network.module, "critic")
+        if {id(p) for p in self._actor.params} & {id(p) for p in self._critic.params}:
+            raise ValueError("FusedClipPPOLoss needs actor and critic without shared parameters.")
+        self._actor_key, self._critic_key = head.in_keys[0], self.critic_network.in_keys[0]
+        # what the prepared inputs depend on besides the batch: the normalisers' statistics
+        # and the annealed scale, all buffers updated in place
+        modules = [*self._actor.pre, *self._critic.pre, self._actor.tail]
+        self._state = list({id(b): b for m in modules for b in m.buffers()}.values())
+        self._cache = None
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        keys = self.tensor_keys
+        if tensordict.get(keys.advantage, None) is None or "shifted_valid" in tensordict.keys():
+            return super().forward(tensordict)
+        inputs = self._inputs(tensordict)
+        needs_grad = torch.is_grad_enabled() and any(
+            p.requires_grad for p in self._actor.params + self._critic.params
+        )
+        losses, stats = self._kernel(inputs, needs_grad)
+        # ESS and explained variance over dim 0 of the batch as given, as ClipPPOLoss has them
+        shape = tensordict.shape
+        log_weight = stats.pop("_log_weight").reshape(shape)
+        stats["ESS"] = (2 * log_weight.logsumexp(0) - (2 * log_weight).logsumexp(0)).exp() / len(
+            log_weight
+        )
+        residual = stats.pop("_residual")
+        if self.log_explained_variance:
+            residual, target = residual.reshape(*shape, 1), inputs.target.reshape(*shape, 1)
+            eps = torch.finfo(target.dtype).eps
+            stats["explained_variance"] = 1.0 - torch.var(residual, correction=0, dim=0) / (
+                torch.var(target, correction=0, dim=0) + eps
+            )
+        if needs_grad:
+            objective, critic = _FusedGradients.apply(
+                losses, len(self._actor.params), *self._actor.params, *self._critic.params
+            )
+        else:
+            objective, critic = losses[0], losses[1]
+        out = {"loss_objective": objective, **stats, "loss_critic": critic}
+        return TensorDict(out, batch_size=[])
+
+    def _inputs(self, tensordict: TensorDictBase) -> _Inputs:
+        """The batch flattened, preprocessed and standardised; the same object again for the
+        same batch (the epochs of a full-batch update) while no tensor it was computed from,
+        parameter-free modules' buffers included, was replaced or modified in place."""
+        keys = self.tensor_keys
+        names = (
+            self._actor_key,
+            self._critic_key,
+            keys.action,
+            keys.sample_log_prob,
+            keys.advantage,
+            keys.value_target,
+        )
+        sources = [tensordict.get(k) for k in names] + self._state
+        stamp = [(t, t._version) for t in sources]
+        if self._cache is not None and all(
+            a is b and va == vb for (a, va), (b, vb) in zip(self._cache[0], stamp, strict=True)
+        ):
+            return self._cache[1]
+        obs, critic_obs, action, prev_log_prob, advantage, target = sources[: len(names)]
+        with torch.no_grad():
+            x = self._actor.preprocess(obs.reshape(-1, obs.shape[-1]))
+            if self._critic_key == self._actor_key and self._critic.pre == self._actor.pre:
+                x_critic = x
+            else:
+                x_critic = self._critic.preprocess(critic_obs.reshape(-1, critic_obs.shape[-1]))
+            action = action.reshape(-1, action.shape[-1])
+            advantage = advantage.reshape(-1)
+            if self.normalize_advantage and advantage.numel() > 1:
+                resolution = torch.finfo(torch.float).resolution  # ClipPPOLoss's _standardize
+                advantage = (advantage - advantage.mean()) / advantage.std().clamp_min(resolution)
+            _, scale = self._actor.tail(action)  # state-independent: any input of loc's shape
+            scale = scale.to(action.dtype)
+            log_norm = scale.log().sum(-1) + 0.5 * action.shape[-1] * math.log(2 * math.pi)
+            inputs = _Inputs(
+                x,
+                x_critic,
+                action,
+                prev_log_prob.reshape(-1),
+                advantage,
+                target.reshape(-1),
+                scale.reciprocal().square_(),
+                log_norm,
+                scale.log().sum(-1).add_(0.5 * action.shape[-1] * (1 + math.log(2 * math.pi))),
+            )
+        self._cache = (stamp, inputs)
+        return inputs
+
+    def _kernel(self, inputs: _Inputs, grad: bool):
+        """Loss terms, logged statistics and (if ``grad``) the gradients, without autograd."""
+        x, x_critic, action, prev_log_prob, advantage, target, inv_var, log_norm, entropy = inputs
+        low, high = (float(b) for b in self._clip_bounds)
+        with torch.no_grad():
+            actor, critic = self._actor, self._critic
+            n = x.shape[0]
+            hidden, loc = _mlp_forward(x, actor.params, actor.activation)
+            diff = action - loc
+            log_prob = (diff * diff).mul_(inv_var).sum(-1).mul_(-0.5).sub_(log_norm)
+            log_weight = log_prob - prev_log_prob
+            weight = log_weight.exp()
+            clipped = log_weight.clamp(low, high)
+            gain1 = weight * advantage
+            gain2 = clipped.exp().mul_(advantage)
+            unclipped = gain1 <= gain2  # where the min takes the unclipped term (ties included)
+            objective = -torch.minimum(gain1, gain2).mean()
+            stats = {
+                "clip_fraction": (clipped != log_weight).to(loc.dtype).mean(),
+                "kl_approx": (prev_log_prob - log_prob).mean(),
+                "max_ratio": weight.max(),
+                "mean_ratio": weight.mean(),
+            }
+            if self.entropy_bonus:  # state-independent scale: a constant, no gradient
+                stats["entropy"] = entropy.mean()
+                stats["loss_entropy"] = -self.entropy_coeff * stats["entropy"]
+
+            c_hidden, value = _mlp_forward(x_critic, critic.params, critic.activation)
+            value = value.reshape(-1)
+            residual = value - target
+            coeff = float(self.critic_coeff) if self._has_critic else 1.0
+            if self.loss_critic_type == "l2":
+                critic_loss = residual.square().mean() * coeff
+            else:
+                critic_loss = torch.nn.functional.smooth_l1_loss(value, target) * coeff
+            stats["_residual"], stats["_log_weight"] = residual, log_weight
+            if not grad:
+                return (objective, critic_loss, None), stats
+
+            # d objective / d log_weight, then / d loc (d log_prob / d loc = (a - loc) / var)
+            d_log_weight = torch.where(unclipped, gain1, 0.0).mul_(-1.0 / n)
+            d_loc = diff.mul_(inv_var).mul_(d_log_weight.unsqueeze(-1))
+            grads = _mlp_backward(x, hidden, d_loc, actor.params, actor.activation)
+            if self.loss_critic_type == "l2":
+                d_value = residual.mul(2.0 * coeff / n)
+            else:
+                d_value = residual.clamp(-1.0, 1.0).mul_(coeff / n)
+            grads += _mlp_backward(
+                x_critic, c_hidden, d_value.unsqueeze(-1), critic.params, critic.activation
+            )
+            return (objective, critic_loss, grads), stats
