@@ -164,6 +164,8 @@ def train(cfg: DictConfig, run_dir: Path) -> None:
     # Clipped per network: one global norm would let the critic's (unnormalised-return) gradient
     # shrink the actor's step.
     clip_groups = [list(actor.parameters()), list(critic.parameters())]
+    epochs, minibatch_size = cfg.optim.epochs, cfg.optim.minibatch_size
+    max_grad_norm = float(cfg.optim.max_grad_norm)  # read once: DictConfig access is slow per epoch
 
     # ---- resume -------------------------------------------------------------------------
     frames, iteration, wall_before = 0, 0, 0.0
@@ -282,15 +284,15 @@ def train(cfg: DictConfig, run_dir: Path) -> None:
             flat = data.reshape(-1)
             sums: dict[str, float] = {}
             steps = 0
-            for _ in range(cfg.optim.epochs):
-                for batch in minibatches(flat, cfg.optim.minibatch_size):
+            for _ in range(epochs):
+                for batch in minibatches(flat, minibatch_size):
                     terms = loss_module(batch)
                     total_loss = sum(v for k, v in terms.items() if k.startswith("loss_"))
                     require_finite(iteration, "loss", total_loss.detach())
                     optim.zero_grad()
                     total_loss.backward()
                     for params in clip_groups:
-                        torch.nn.utils.clip_grad_norm_(params, cfg.optim.max_grad_norm)
+                        torch.nn.utils.clip_grad_norm_(params, max_grad_norm)
                     optim.step()
                     for key, value in terms.items():
                         if key.startswith("loss_") or key in DIAGNOSTICS:
