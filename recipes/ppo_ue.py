@@ -123,7 +123,8 @@ def train(cfg: DictConfig, run_dir: Path) -> None:
     except ConfigError as err:
         fail(err, run_dir)
     if cfg.resume == "auto" and not has_checkpoint:
-        if finished_by_tables(run_dir, cfg.collector.total_frames, cfg.eval.max_steps):
+        horizons = [cfg.eval.max_steps, *cfg.eval.final_horizons]
+        if finished_by_tables(run_dir, cfg.collector.total_frames, horizons):
             print(f"{run_dir}: already complete (by its CSVs), nothing to do")
             return
     state = None

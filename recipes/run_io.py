@@ -8,6 +8,7 @@ import os
 import platform
 import random
 import subprocess
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -77,9 +78,10 @@ def _fmt(value: Any) -> Any:
     return value
 
 
-def finished_by_tables(run_dir: Path, total_frames: int, horizon: int) -> bool:
+def finished_by_tables(run_dir: Path, total_frames: int, horizons: Sequence[int]) -> bool:
     """True when the run's CSVs show it complete (its last iteration reached ``total_frames``
-    and its final test row exists), as for a committed run whose checkpoint was not kept."""
+    and a final test row exists for every one of ``horizons``), as for a committed run whose
+    checkpoint was not kept. A run stopped between its final evaluations is not complete."""
     try:
         with (run_dir / "metrics.csv").open(newline="") as f:
             frames = [int(r["frames"]) for r in csv.DictReader(f) if _complete(r)]
@@ -88,9 +90,8 @@ def finished_by_tables(run_dir: Path, total_frames: int, horizon: int) -> bool:
     except (OSError, KeyError, ValueError):
         return False
     end = max(frames, default=0)
-    return end >= total_frames and any(
-        int(r["frames"]) == end and int(r["horizon"]) == horizon for r in tests
-    )
+    final = {int(r["horizon"]) for r in tests if int(r["frames"]) == end}
+    return end >= total_frames and set(horizons) <= final
 
 
 def cpu_model() -> str:

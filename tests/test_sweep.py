@@ -68,3 +68,18 @@ def test_paper_sweep_config_composes_the_papers_grid():
     assert "ue.uncertainty: 0.8,0.9,0.96,0.98,0.99,1.0" in proc.stdout
     assert "joblib" in proc.stdout and "n_jobs: 2" in proc.stdout
     assert "dir: results/walker2d-paper/runs" in proc.stdout
+
+
+def test_a_run_is_complete_by_its_csvs_only_with_every_final_horizon(tmp_path):
+    sys.path.insert(0, str(ROOT / "recipes"))
+    from run_io import finished_by_tables
+
+    (tmp_path / "metrics.csv").write_text("iteration,frames\n1,256\n2,512\n")
+    test_rows = "frames,test_return_mean,horizon\n256,1.0,2048\n512,2.0,2048\n"
+    (tmp_path / "test.csv").write_text(test_rows)
+    assert finished_by_tables(tmp_path, 512, [2048])
+    # killed between its two final evaluations: the 1,000-step row is missing
+    assert not finished_by_tables(tmp_path, 512, [2048, 1000])
+    (tmp_path / "test.csv").write_text(test_rows + "512,3.0,1000\n")
+    assert finished_by_tables(tmp_path, 512, [2048, 1000])
+    assert not finished_by_tables(tmp_path, 1024, [2048, 1000])  # not all frames yet
