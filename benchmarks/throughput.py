@@ -7,6 +7,7 @@ Contenders run in fresh processes, alternating, ``--repeats`` times each:
 
 - ``recipe U=0.96``: ``recipes/ppo_ue.py experiment=paper`` (Walker2d-v5), U = 0.96;
 - ``recipe U=1.0``: the same with U = 1.0 (the gate still computes ratios; it gates nothing);
+- ``recipe U=0.96, ClipPPOLoss`` (``--unfused``): the same with ``loss.fused=false``;
 - ``SB3 PPO n_envs=1`` / ``n_envs=8``: Stable-Baselines3 PPO on the same update settings
   (2,048 frames per update, 80 epochs, full batch, clip 0.2); needs ``pip install -e ".[bench]"``;
 - ``raw stepping``: gymnasium ``SyncVectorEnv`` with random actions, no learning (the ceiling);
@@ -81,18 +82,21 @@ def run_measured(cmd: list[str]) -> tuple[subprocess.CompletedProcess, int]:
 PHASES: dict[str, list[dict[str, float]]] = {}  # recipe contender -> per-run phase medians
 
 
-def recipe(uncertainty: float, frames: int, workdir: Path, tag: str) -> tuple[float, int]:
+def recipe(
+    uncertainty: float, frames: int, workdir: Path, tag: str, *extra: str, name: str = ""
+) -> tuple[float, int]:
     run_dir = workdir / tag
     cmd = [
         sys.executable, "recipes/ppo_ue.py", "experiment=paper", f"ue.uncertainty={uncertainty}",
         f"collector.total_frames={frames}", "eval.episodes=1", "eval.max_steps=1",
         f"eval.interval={10**9}", f"checkpoint.interval={10**9}", f"hydra.run.dir={run_dir}",
+        *extra,
     ]  # fmt: skip
     _, peak = run_measured(cmd)
     lines = (run_dir / "metrics.csv").read_text().strip().splitlines()
     header = lines[0].split(",")
     rows = [dict(zip(header, line.split(","), strict=True)) for line in lines[1:]]
-    PHASES.setdefault(f"recipe U={uncertainty}", []).append(
+    PHASES.setdefault(name or f"recipe U={uncertainty}", []).append(
         {
             phase: statistics.median(float(r[f"time_{phase}"]) for r in rows[1:] or rows)
             for phase in ("collect", "update", "sync")
@@ -144,12 +148,20 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--raw-envs", type=int, default=16)
     parser.add_argument("--markdown", type=Path, default=None, help="also write the report here")
+    parser.add_argument(
+        "--unfused", action="store_true", help="also the recipe with ClipPPOLoss (loss.fused=false)"
+    )
     args = parser.parse_args(argv)
 
     contenders = {
         "recipe U=0.96": lambda wd, i: recipe(0.96, args.frames, wd, f"u096_{i}"),
         "recipe U=1.0": lambda wd, i: recipe(1.0, args.frames, wd, f"u100_{i}"),
     }
+    if args.unfused:
+        name = "recipe U=0.96, ClipPPOLoss"
+        contenders[name] = lambda wd, i: recipe(
+            0.96, args.frames, wd, f"u096_unfused_{i}", "loss.fused=false", name=name
+        )
     skipped = []
     if importlib.util.find_spec("stable_baselines3") is not None:
         contenders["SB3 PPO n_envs=1"] = lambda wd, i: contender("sb3", args.frames, 1)
@@ -195,6 +207,8 @@ def main(argv: list[str] | None = None) -> None:
         )
     ours = med["recipe U=0.96"]
     pairs = [("recipe U=1.0", 0.95, "")]
+    if args.unfused:
+        pairs.append(("recipe U=0.96, ClipPPOLoss", None, " (the fused loss's gain)"))
     sb3 = [name for name in med if name.startswith("SB3")]
     if sb3:
         pairs.append((max(sb3, key=med.get), 2.0, " (the better SB3)"))
@@ -208,7 +222,7 @@ def main(argv: list[str] | None = None) -> None:
         paired = statistics.median(a / b for a, b in zip(fps["recipe U=0.96"], fps[other]))
         lines.append(
             f"| recipe U=0.96 / {other}{note} | {ours / med[other]:.2f} | {paired:.2f} "
-            f"| ≥ {target} |"
+            f"| {'—' if target is None else f'≥ {target}'} |"
         )
     lines.append("")
     lines.append(
