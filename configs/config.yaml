@@ -53,6 +53,7 @@ eval:
   max_steps: 2048            # T'_e, the test horizon
   interval: 200_000          # frames; there is always one at the end
   final_horizons: []         # extra test horizons evaluated once at the end, e.g. [1000]
+  workers: ${collector.workers}   # processes for the test episodes (same returns for any number)
 
 checkpoint:
   interval: 100_000          # frames; there is always one at the end

@@ -173,6 +173,7 @@ def validate(cfg: DictConfig) -> None:
     _positive_int(cfg, "eval.episodes")
     _positive_int(cfg, "eval.max_steps")
     _positive_int(cfg, "eval.interval")
+    _positive_int(cfg, "eval.workers")
     _check(
         cfg,
         "eval.final_horizons",

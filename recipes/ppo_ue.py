@@ -33,8 +33,8 @@ sys.path.insert(0, RECIPES)
 # Launcher workers (joblib, submitit) unpickle the helpers by module name: let them find them.
 os.environ["PYTHONPATH"] = os.pathsep.join(filter(None, [RECIPES, os.environ.get("PYTHONPATH")]))
 from config_checks import ConfigError, validate  # noqa: E402
+from evaluation import Evaluator  # noqa: E402
 from factories import (  # noqa: E402
-    evaluate,
     make_actor,
     make_collector,
     make_critic,
@@ -238,15 +238,11 @@ def train(cfg: DictConfig, run_dir: Path) -> None:
             },
         )
 
+    # the same test episodes at every evaluation, over eval.workers processes
+    test_episodes = Evaluator(cfg, seed=cfg.seed + 1_000_003)
+
     def run_evaluation(horizon: int) -> None:
-        eval_env = make_env(
-            cfg.env.name,
-            cfg.eval.episodes,
-            horizon,
-            seed=cfg.seed + 1_000_003,  # the same test episodes at every evaluation
-        )
-        returns = evaluate(eval_env, gate, horizon)  # the gate is transparent here
-        eval_env.close()
+        returns = test_episodes(gate, actor, horizon)  # the gate is transparent here
         row = {
             "frames": frames,
             "test_return_mean": returns.mean().item(),
@@ -360,6 +356,7 @@ def train(cfg: DictConfig, run_dir: Path) -> None:
     finally:
         bar.close()
         collector.shutdown()
+        test_episodes.close()
 
 
 if __name__ == "__main__":

@@ -1,0 +1,90 @@
+"""Test episodes over several processes: the same episodes as in one process, sooner.
+
+One evaluation of the paper's setting is 100 episodes of up to 2,048 steps side by side; once
+the policy walks that is ~200k env steps in one process, about a quarter of a 1M-frame run
+(`docs/performance.md`). :class:`Evaluator` splits the episodes into contiguous blocks, runs
+the first in the trainer and the others in worker processes kept for the whole run, and
+seeds block ``[a, b)`` with ``seed + a``, so sub-env ``i`` always starts from ``seed + i``:
+the returns are those of one process evaluating all episodes.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+from concurrent.futures import Future, ProcessPoolExecutor
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from factories import evaluate, make_actor, make_env, make_obs_norm
+
+_WORKER_ACTOR = None  # the worker process's copy of the actor, built on its first block
+
+
+def _blocks(episodes: int, workers: int) -> list[tuple[int, int]]:
+    """``workers`` contiguous, near-equal ``[start, stop)`` blocks of ``range(episodes)``."""
+    workers = max(1, min(workers, episodes))
+    bounds = [episodes * i // workers for i in range(workers + 1)]
+    return list(zip(bounds[:-1], bounds[1:]))
+
+
+def _run_block(cfg, actor, start: int, stop: int, horizon: int, seed: int) -> torch.Tensor:
+    env = make_env(cfg.env.name, stop - start, horizon, seed=seed + start)
+    try:
+        return evaluate(env, actor, horizon)
+    finally:
+        env.close()
+
+
+def _worker_block(config: dict, actor_state: dict, start: int, stop: int, horizon: int, seed: int):
+    global _WORKER_ACTOR
+    torch.set_num_threads(1)
+    cfg = OmegaConf.create(config)
+    if _WORKER_ACTOR is None:
+        spec_env = make_env(cfg.env.name, 1, cfg.env.max_episode_steps)
+        obs_norm = make_obs_norm(spec_env) if cfg.env.normalize_obs else None
+        _WORKER_ACTOR = make_actor(cfg.policy, spec_env, obs_norm)
+        spec_env.close()
+    _WORKER_ACTOR.load_state_dict(actor_state)
+    return _run_block(cfg, _WORKER_ACTOR, start, stop, horizon, seed)
+
+
+class Evaluator:
+    """``cfg.eval.episodes`` deterministic test episodes over ``cfg.eval.workers`` processes.
+
+    Args:
+        cfg: the recipe's config (env, policy and eval groups are read).
+        seed: sub-env ``i`` is seeded ``seed + i``, at every evaluation.
+
+    Call it with the policy (the gate: transparent under the deterministic exploration type)
+    and the actor whose weights the workers copy; :meth:`close` ends the workers.
+    """
+
+    def __init__(self, cfg: DictConfig, seed: int) -> None:
+        self.cfg, self.seed = cfg, int(seed)
+        self.blocks = _blocks(int(cfg.eval.episodes), int(cfg.eval.workers))
+        self._pool: ProcessPoolExecutor | None = None
+        self._config = OmegaConf.to_container(cfg, resolve=True)
+
+    def __call__(self, policy, actor, horizon: int) -> torch.Tensor:
+        """One return per episode, in sub-env order."""
+        (first, *others) = self.blocks
+        futures: list[Future] = []
+        if others:
+            if self._pool is None:
+                self._pool = ProcessPoolExecutor(
+                    len(others), mp_context=multiprocessing.get_context("spawn")
+                )
+            state = {k: v.detach().clone() for k, v in actor.state_dict().items()}
+            futures = [
+                self._pool.submit(_worker_block, self._config, state, a, b, horizon, self.seed)
+                for a, b in others
+            ]
+        returns = [_run_block(self.cfg, policy, *first, horizon, self.seed)]
+        returns += [f.result() for f in futures]
+        return torch.cat(returns)
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(cancel_futures=True)
+            self._pool = None

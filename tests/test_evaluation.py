@@ -1,0 +1,44 @@
+"""Test episodes split over processes are the episodes of one process."""
+
+from __future__ import annotations
+
+import sys
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+from tests.recipe_helpers import ROOT
+
+sys.path.insert(0, str(ROOT / "recipes"))
+from evaluation import Evaluator, _blocks  # noqa: E402
+from factories import make_actor, make_env, make_obs_norm  # noqa: E402
+
+
+def test_blocks_partition_the_episodes_contiguously():
+    assert _blocks(100, 2) == [(0, 50), (50, 100)]
+    assert _blocks(5, 3) == [(0, 1), (1, 3), (3, 5)]
+    assert _blocks(3, 8) == [(0, 1), (1, 2), (2, 3)]  # never an empty block
+    assert _blocks(7, 1) == [(0, 7)]
+
+
+@pytest.mark.parametrize("workers", [2, 3])
+def test_episodes_over_several_processes_give_the_returns_of_one(workers):
+    with initialize_config_dir(str(ROOT / "configs"), version_base="1.3"):
+        cfg = compose("config", overrides=["experiment=smoke", "eval.episodes=6"])
+    torch.manual_seed(0)
+    env = make_env(cfg.env.name, 1, cfg.env.max_episode_steps)
+    norm = make_obs_norm(env)
+    norm.update_(torch.randn(64, env.observation_spec["observation"].shape[-1]))
+    actor = make_actor(cfg.policy, env, norm)
+    env.close()
+    results = {}
+    for n in (1, workers):
+        cfg.eval.workers = n
+        episodes = Evaluator(cfg, seed=123)
+        try:
+            results[n] = episodes(actor, actor, 60)
+        finally:
+            episodes.close()
+    assert results[1].shape == (6,) and results[1].std() > 0  # different episodes per env
+    torch.testing.assert_close(results[workers], results[1], rtol=0, atol=1e-4)
