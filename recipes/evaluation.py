@@ -80,8 +80,17 @@ class Evaluator:
                 self._pool.submit(_worker_block, self._config, state, a, b, horizon, self.seed)
                 for a, b in others
             ]
-        returns = [_run_block(self.cfg, policy, *first, horizon, self.seed)]
-        returns += [f.result() for f in futures]
+        # one intra-op thread, as in collection: per-step forwards are small, and a second
+        # (spinning) OpenMP thread here would take the core a worker runs on (measured: the
+        # final evaluation of a 1M-frame run, 100 episodes, 2 workers: 30 s with 2 threads,
+        # 18-22 s with 1; one process: 34 s)
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)
+        try:
+            returns = [_run_block(self.cfg, policy, *first, horizon, self.seed)]
+            returns += [f.result() for f in futures]
+        finally:
+            torch.set_num_threads(threads)
         return torch.cat(returns)
 
     def close(self) -> None:
