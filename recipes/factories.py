@@ -32,8 +32,8 @@ from normalization import RunningObsNorm
 from torchrl_ue import AnnealedNormalScale, FastTanh, FusedClipPPOLoss
 
 LOSSES = ("clip_ppo", "klpen_ppo", "a2c", "reinforce")
-# "tanh" runs through the sigmoid kernel (torchrl_ue.activations: several times faster than
-# torch.tanh on CPU, within 2e-7 of it); "tanh_torch" is nn.Tanh itself.
+# "tanh" is FastTanh: torch.tanh or its sigmoid form, whichever is faster on this CPU
+# (torchrl_ue.activations; the two agree within 2e-7); "tanh_torch" is nn.Tanh itself.
 ACTIVATIONS = {"tanh": FastTanh, "tanh_torch": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU}
 
 

@@ -133,9 +133,8 @@ class _Inputs(NamedTuple):
     advantage: torch.Tensor  # standardised if normalize_advantage, (N,)
     target: torch.Tensor  # value target, (N,)
     inv_var: torch.Tensor  # 1 / scale^2, (N, act)
-    log_norm: (
-        torch.Tensor
-    )  # sum(log scale) + act/2 log(2 pi): log_prob = -|a-loc|^2_inv_var/2 - this
+    # sum(log scale) + act/2 log(2 pi), so that log_prob = -sum((a - loc)^2 inv_var) / 2 - this
+    log_norm: torch.Tensor
     entropy: torch.Tensor  # of the Normal, (N,)
 
 
@@ -325,7 +324,8 @@ class FusedClipPPOLoss(ClipPPOLoss):
                 advantage = (advantage - advantage.mean()) / advantage.std().clamp_min(resolution)
             _, scale = self._actor.tail(action)  # state-independent: any input of loc's shape
             scale = scale.to(action.dtype)
-            log_norm = scale.log().sum(-1) + 0.5 * action.shape[-1] * math.log(2 * math.pi)
+            log_scale = scale.log().sum(-1)
+            half_dim = 0.5 * action.shape[-1]
             inputs = _Inputs(
                 x,
                 x_critic,
@@ -334,8 +334,8 @@ class FusedClipPPOLoss(ClipPPOLoss):
                 advantage,
                 target.reshape(-1),
                 scale.reciprocal().square_(),
-                log_norm,
-                scale.log().sum(-1).add_(0.5 * action.shape[-1] * (1 + math.log(2 * math.pi))),
+                log_scale + half_dim * math.log(2 * math.pi),
+                log_scale + half_dim * (1 + math.log(2 * math.pi)),
             )
         self._cache = (stamp, inputs)
         return inputs
