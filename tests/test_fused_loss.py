@@ -121,6 +121,44 @@ def test_fused_handles_batch_dims_entropy_and_raw_advantage():
         torch.testing.assert_close(q.grad, p.grad, rtol=1e-4, atol=1e-6)
 
 
+def test_fused_without_critic_coeff_leaves_the_value_loss_out_as_clip_ppo():
+    actor, critic = models()
+    batch = batch_for(actor)
+    reference, fused = pair(actor, critic, critic_coeff=0.0)
+    expected, got = reference(batch.clone()), fused(batch.clone())
+    assert "loss_critic" not in expected.keys()
+    assert set(got.keys()) == set(expected.keys())
+    total(expected).backward()
+    total(got).backward()
+    for (name, p), q in zip(reference.named_parameters(), fused.parameters()):
+        if name.startswith("critic"):
+            assert p.grad is None and q.grad is None, name
+        else:
+            torch.testing.assert_close(q.grad, p.grad, rtol=1e-4, atol=1e-6, msg=name)
+
+
+@pytest.mark.parametrize("critic_type", ["l2", "smooth_l1"])
+def test_fused_loss_critic_alone_matches_clip_ppo(critic_type):
+    actor, critic = models()
+    batch = batch_for(actor, shape=(4, 16))
+    reference, fused = pair(actor, critic, loss_critic_type=critic_type)
+    (expected, _, expected_ev), (got, clip, got_ev) = (
+        m.loss_critic(batch.clone()) for m in (reference, fused)
+    )
+    assert clip is None
+    torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(got_ev, expected_ev, rtol=1e-5, atol=1e-6)
+    weight = torch.rand(expected.shape, generator=torch.Generator().manual_seed(2))
+    (weight * expected).sum().backward()  # any upstream gradient, not only the mean's
+    (weight * got).sum().backward()
+    for (name, p), q in zip(reference.named_parameters(), fused.parameters()):
+        if name.startswith("critic"):
+            assert p.grad.abs().sum() > 0, name
+            torch.testing.assert_close(q.grad, p.grad, rtol=1e-4, atol=1e-6, msg=name)
+        else:
+            assert p.grad is None and q.grad is None, name
+
+
 def test_fused_training_follows_clip_ppo_over_many_updates():
     actor, critic = models()
     batch = batch_for(actor, shape=(128,))

@@ -90,6 +90,10 @@ def _leaves(module: nn.Module) -> list[nn.Module]:
     return [module]
 
 
+def _buffers(*modules: nn.Module) -> list[torch.Tensor]:
+    return list({id(b): b for m in modules for b in m.buffers()}.values())
+
+
 # ----------------------------------------------------------------------------- the kernels
 def _mlp_forward(x: torch.Tensor, params: Sequence[torch.Tensor], activation: str):
     """Hidden activations and output of the MLP; each hidden layer is one GEMM and one
@@ -125,40 +129,65 @@ def _mlp_backward(x, hidden, grad_out, params, activation: str) -> list[torch.Te
     return grads[::-1]
 
 
-class _Inputs(NamedTuple):
+class _ActorInputs(NamedTuple):
     x: torch.Tensor  # actor input after the parameter-free preprocessing, (N, obs)
-    x_critic: torch.Tensor
     action: torch.Tensor  # (N, act)
     prev_log_prob: torch.Tensor  # (N,)
     advantage: torch.Tensor  # standardised if normalize_advantage, (N,)
-    target: torch.Tensor  # value target, (N,)
     inv_var: torch.Tensor  # 1 / scale^2, (N, act)
     # sum(log scale) + act/2 log(2 pi), so that log_prob = -sum((a - loc)^2 inv_var) / 2 - this
     log_norm: torch.Tensor
     entropy: torch.Tensor  # of the Normal, (N,)
 
 
+class _CriticInputs(NamedTuple):
+    x: torch.Tensor  # critic input after the parameter-free preprocessing, (N, obs)
+    target: torch.Tensor  # value target, (N,)
+
+
 class _FusedGradients(torch.autograd.Function):
-    """Hands autograd gradients computed in the forward pass: the actor's scale with the
-    objective's upstream gradient, the critic's with the critic loss's."""
+    """Hands autograd gradients computed in the forward pass: each loss's part of the
+    gradients (in the order of ``params``) times that loss's upstream gradient."""
 
     # ctx-in-forward style: with setup_context, apply() binds arguments through
     # inspect.signature on every call (torchrl_ue.activations)
     @staticmethod
-    def forward(ctx, losses: tuple, num_actor: int, *params: torch.Tensor):
-        objective, critic, grads = losses
-        ctx.grads, ctx.num_actor = grads, num_actor
-        return objective, critic
+    def forward(ctx, parts: tuple, *params: torch.Tensor):
+        ctx.grads = [grads for _, grads in parts]
+        return tuple(loss for loss, _ in parts)
 
     @staticmethod
-    def backward(ctx, grad_objective: torch.Tensor, grad_critic: torch.Tensor):
-        grads, n = ctx.grads, ctx.num_actor
+    def backward(ctx, *upstream: torch.Tensor):
+        grads = ctx.grads
         ctx.grads = None  # the engine's references only: AccumulateGrad then takes, not copies
         out = []
-        for part, upstream in ((grads[:n], grad_objective), (grads[n:], grad_critic)):
-            scale = float(upstream)
+        for part, grad in zip(grads, upstream, strict=True):
+            scale = float(grad)
             out += part if scale == 1.0 else [g * scale for g in part]
-        return (None, None, *out)
+        return (None, *out)
+
+
+class _CriticPass(torch.autograd.Function):
+    """critic_coeff times the value loss per element, and the residual; the backward pass
+    takes any upstream gradient (``loss_critic`` returns the loss unreduced)."""
+
+    @staticmethod
+    def forward(ctx, loss_module, inputs: _CriticInputs, *params: torch.Tensor):
+        critic = loss_module._critic
+        hidden, value = _mlp_forward(inputs.x, params, critic.activation)
+        residual = value.reshape(-1) - inputs.target
+        ctx.saved = (loss_module, inputs.x, hidden, residual)
+        ctx.mark_non_differentiable(residual)
+        return loss_module._value_loss(residual).mul_(loss_module._critic_coeff()), residual
+
+    @staticmethod
+    def backward(ctx, upstream: torch.Tensor, _):
+        loss_module, x, hidden, residual = ctx.saved
+        ctx.saved = None
+        critic = loss_module._critic
+        d_value = loss_module._value_grad(residual, upstream)
+        grads = _mlp_backward(x, hidden, d_value.unsqueeze(-1), critic.params, critic.activation)
+        return (None, None, *grads)
 
 
 # ----------------------------------------------------------------------------- the loss
@@ -256,67 +285,118 @@ class FusedClipPPOLoss(ClipPPOLoss):
         self._actor_key, self._critic_key = head.in_keys[0], self.critic_network.in_keys[0]
         # what the prepared inputs depend on besides the batch: the normalisers' statistics
         # and the annealed scale, all buffers updated in place
-        modules = [*self._actor.pre, *self._critic.pre, self._actor.tail]
-        self._state = list({id(b): b for m in modules for b in m.buffers()}.values())
-        self._cache = None
+        self._actor_state = _buffers(*self._actor.pre, self._actor.tail)
+        self._critic_state = _buffers(*self._critic.pre)
+        self._cache: dict[str, tuple] = {}
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         keys = self.tensor_keys
         if tensordict.get(keys.advantage, None) is None or "shifted_valid" in tensordict.keys():
             return super().forward(tensordict)
-        inputs = self._inputs(tensordict)
-        needs_grad = torch.is_grad_enabled() and any(
-            p.requires_grad for p in self._actor.params + self._critic.params
-        )
-        losses, stats = self._kernel(inputs, needs_grad)
-        # ESS and explained variance over dim 0 of the batch as given, as ClipPPOLoss has them
-        shape = tensordict.shape
-        log_weight = stats.pop("_log_weight").reshape(shape)
-        # (sum w)^2 / sum w^2 with w shifted by the max: ClipPPOLoss's logsumexp form, 5x cheaper
+        grad = torch.is_grad_enabled()
+        inputs = self._actor_inputs(tensordict)
+        objective, stats, grads = self._actor_kernel(inputs, grad and self._wants_grad(self._actor))
+        # ESS over dim 0 of the batch as given, as ClipPPOLoss has it: (sum w)^2 / sum w^2
+        # with w shifted by the max (ClipPPOLoss's logsumexp form, 5x cheaper)
+        log_weight = stats.pop("_log_weight").reshape(tensordict.shape)
         w = (log_weight - log_weight.max(0).values).exp_()
         stats["ESS"] = w.sum(0).square_().div_(w.square().sum(0)).div_(len(log_weight))
-        residual = stats.pop("_residual")
-        if self.log_explained_variance:
-            residual, target = residual.reshape(*shape, 1), inputs.target.reshape(*shape, 1)
-            eps = torch.finfo(target.dtype).eps
-            stats["explained_variance"] = 1.0 - torch.var(residual, correction=0, dim=0) / (
-                torch.var(target, correction=0, dim=0) + eps
+        parts, params = [(objective, grads)], list(self._actor.params)
+        if (
+            self._has_critic
+        ):  # critic_coeff 0 or None: the value loss is left out, as in ClipPPOLoss
+            critic_loss, explained, critic_grads = self._critic_loss(
+                tensordict, grad and self._wants_grad(self._critic)
             )
-        if needs_grad:
-            objective, critic = _FusedGradients.apply(
-                losses, len(self._actor.params), *self._actor.params, *self._critic.params
-            )
-        else:
-            objective, critic = losses[0], losses[1]
-        out = {"loss_objective": objective, **stats, "loss_critic": critic}
+            if explained is not None:
+                stats["explained_variance"] = explained
+            parts.append((critic_loss, critic_grads))
+            params += self._critic.params
+        losses = self._attach(parts, params)
+        out = {"loss_objective": losses[0], **stats}
+        if self._has_critic:
+            out["loss_critic"] = losses[1]
         return TensorDict(out, batch_size=[])
 
-    def _inputs(self, tensordict: TensorDictBase) -> _Inputs:
-        """The batch flattened, preprocessed and standardised; the same object again for the
-        same batch (the epochs of a full-batch update) while no tensor it was computed from,
-        parameter-free modules' buffers included, was replaced or modified in place."""
-        keys = self.tensor_keys
-        names = (
-            self._actor_key,
-            self._critic_key,
-            keys.action,
-            keys.sample_log_prob,
-            keys.advantage,
-            keys.value_target,
+    def loss_critic(self, tensordict: TensorDictBase) -> tuple:
+        """The critic loss alone, as ``ClipPPOLoss.loss_critic`` returns it: ``(critic_coeff *
+        loss per element, None, explained variance or None)``, differentiable in the critic's
+        parameters only (``forward`` reduces it with the mean)."""
+        if tensordict.get(self.tensor_keys.value_target, None) is None:
+            return super().loss_critic(tensordict)
+        inputs = self._critic_inputs(tensordict)
+        loss, residual = _CriticPass.apply(self, inputs, *self._critic.params)
+        return (
+            loss.reshape(*tensordict.shape, 1),
+            None,
+            self._explained_variance(residual.detach(), inputs.target, tensordict.shape),
         )
-        sources = [tensordict.get(k) for k in names] + self._state
+
+    @staticmethod
+    def _wants_grad(net: _MLP) -> bool:
+        return any(p.requires_grad for p in net.params)
+
+    @staticmethod
+    def _attach(parts: list, params: list) -> tuple:
+        """The losses, carrying their precomputed gradients into autograd where there are any."""
+        if any(grads is None for _, grads in parts):
+            return tuple(loss for loss, _ in parts)
+        return _FusedGradients.apply(tuple(parts), *params)
+
+    def _critic_loss(self, tensordict: TensorDictBase, grad: bool):
+        """(critic_coeff * loss, explained variance or None, gradients or None)."""
+        inputs = self._critic_inputs(tensordict)
+        loss, residual, grads = self._critic_kernel(inputs, grad)
+        return loss, self._explained_variance(residual, inputs.target, tensordict.shape), grads
+
+    def _explained_variance(self, residual, target, shape):
+        """Over dim 0 of the batch as given, as ClipPPOLoss has it; None if not logged."""
+        if not self.log_explained_variance:
+            return None
+        residual, target = residual.reshape(*shape, 1), target.reshape(*shape, 1)
+        eps = torch.finfo(target.dtype).eps
+        return 1.0 - torch.var(residual, correction=0, dim=0) / (
+            torch.var(target, correction=0, dim=0) + eps
+        )
+
+    def _critic_coeff(self) -> float:
+        return float(self.critic_coeff) if self._has_critic else 1.0
+
+    def _value_loss(self, residual: torch.Tensor) -> torch.Tensor:
+        """The distance per element (l2: squared residual; smooth l1 with beta 1)."""
+        if self.loss_critic_type == "l2":
+            return residual.square()
+        r = residual.abs()
+        return torch.where(r < 1.0, 0.5 * r * r, r - 0.5)
+
+    def _value_grad(self, residual: torch.Tensor, upstream) -> torch.Tensor:
+        """d (upstream * critic_coeff * distance) / d value, per element."""
+        if self.loss_critic_type == "l2":
+            return residual.mul(2.0 * self._critic_coeff()).mul_(upstream)
+        return residual.clamp(-1.0, 1.0).mul_(self._critic_coeff()).mul_(upstream)
+
+    # The inputs below are computed once per batch and reused by the epochs of a full-batch
+    # update: the same object again for the same batch while no tensor it was computed from,
+    # parameter-free modules' buffers included, was replaced or modified in place.
+    def _cached(self, slot: str, sources: list, build):
         stamp = [(t, t._version) for t in sources]
-        if self._cache is not None and all(
-            a is b and va == vb for (a, va), (b, vb) in zip(self._cache[0], stamp, strict=True)
+        cached = self._cache.get(slot)
+        if cached is not None and all(
+            a is b and va == vb for (a, va), (b, vb) in zip(cached[0], stamp, strict=True)
         ):
-            return self._cache[1]
-        obs, critic_obs, action, prev_log_prob, advantage, target = sources[: len(names)]
+            return cached[1]
         with torch.no_grad():
+            inputs = build(*sources)
+        self._cache[slot] = (stamp, inputs)
+        return inputs
+
+    def _actor_inputs(self, tensordict: TensorDictBase) -> _ActorInputs:
+        keys = self.tensor_keys
+        names = (self._actor_key, keys.action, keys.sample_log_prob, keys.advantage)
+        sources = [tensordict.get(k) for k in names] + self._actor_state
+
+        def build(obs, action, prev_log_prob, advantage, *_):
             x = self._actor.preprocess(obs.reshape(-1, obs.shape[-1]))
-            if self._critic_key == self._actor_key and self._critic.pre == self._actor.pre:
-                x_critic = x
-            else:
-                x_critic = self._critic.preprocess(critic_obs.reshape(-1, critic_obs.shape[-1]))
             action = action.reshape(-1, action.shape[-1])
             advantage = advantage.reshape(-1)
             if self.normalize_advantage and advantage.numel() > 1:
@@ -326,26 +406,35 @@ class FusedClipPPOLoss(ClipPPOLoss):
             scale = scale.to(action.dtype)
             log_scale = scale.log().sum(-1)
             half_dim = 0.5 * action.shape[-1]
-            inputs = _Inputs(
+            return _ActorInputs(
                 x,
-                x_critic,
                 action,
                 prev_log_prob.reshape(-1),
                 advantage,
-                target.reshape(-1),
                 scale.reciprocal().square_(),
                 log_scale + half_dim * math.log(2 * math.pi),
                 log_scale + half_dim * (1 + math.log(2 * math.pi)),
             )
-        self._cache = (stamp, inputs)
-        return inputs
 
-    def _kernel(self, inputs: _Inputs, grad: bool):
-        """Loss terms, logged statistics and (if ``grad``) the gradients, without autograd."""
-        x, x_critic, action, prev_log_prob, advantage, target, inv_var, log_norm, entropy = inputs
+        return self._cached("actor", sources, build)
+
+    def _critic_inputs(self, tensordict: TensorDictBase) -> _CriticInputs:
+        names = (self._critic_key, self.tensor_keys.value_target)
+        sources = [tensordict.get(k) for k in names] + self._critic_state
+
+        def build(obs, target, *_):
+            x = self._critic.preprocess(obs.reshape(-1, obs.shape[-1]))
+            return _CriticInputs(x, target.reshape(-1))
+
+        return self._cached("critic", sources, build)
+
+    def _actor_kernel(self, inputs: _ActorInputs, grad: bool):
+        """The clipped objective, logged statistics and (if ``grad``) the actor's gradients,
+        without autograd."""
+        x, action, prev_log_prob, advantage, inv_var, log_norm, entropy = inputs
         low, high = (float(b) for b in self._clip_bounds)
+        actor = self._actor
         with torch.no_grad():
-            actor, critic = self._actor, self._critic
             n = x.shape[0]
             hidden, loc = _mlp_forward(x, actor.params, actor.activation)
             diff = action - loc
@@ -362,32 +451,34 @@ class FusedClipPPOLoss(ClipPPOLoss):
                 "kl_approx": (prev_log_prob - log_prob).mean(),
                 "max_ratio": weight.max(),
                 "mean_ratio": weight.mean(),
+                "_log_weight": log_weight,
             }
             if self.entropy_bonus:  # state-independent scale: a constant, no gradient
                 stats["entropy"] = entropy.mean()
                 stats["loss_entropy"] = -self.entropy_coeff * stats["entropy"]
-
-            c_hidden, value = _mlp_forward(x_critic, critic.params, critic.activation)
-            value = value.reshape(-1)
-            residual = value - target
-            coeff = float(self.critic_coeff) if self._has_critic else 1.0
-            if self.loss_critic_type == "l2":
-                critic_loss = residual.square().mean() * coeff
-            else:
-                critic_loss = torch.nn.functional.smooth_l1_loss(value, target) * coeff
-            stats["_residual"], stats["_log_weight"] = residual, log_weight
             if not grad:
-                return (objective, critic_loss, None), stats
-
+                return objective, stats, None
             # d objective / d log_weight, then / d loc (d log_prob / d loc = (a - loc) / var)
             d_log_weight = torch.where(unclipped, gain1, 0.0).mul_(-1.0 / n)
             d_loc = diff.mul_(inv_var).mul_(d_log_weight.unsqueeze(-1))
             grads = _mlp_backward(x, hidden, d_loc, actor.params, actor.activation)
-            if self.loss_critic_type == "l2":
-                d_value = residual.mul(2.0 * coeff / n)
-            else:
-                d_value = residual.clamp(-1.0, 1.0).mul_(coeff / n)
-            grads += _mlp_backward(
-                x_critic, c_hidden, d_value.unsqueeze(-1), critic.params, critic.activation
+            return objective, stats, grads
+
+    def _critic_kernel(self, inputs: _CriticInputs, grad: bool):
+        """critic_coeff times the value loss, the residual and (if ``grad``) the critic's
+        gradients, without autograd."""
+        x, target = inputs
+        critic = self._critic
+        with torch.no_grad():
+            n = x.shape[0]
+            hidden, value = _mlp_forward(x, critic.params, critic.activation)
+            value = value.reshape(-1)
+            residual = value - target
+            loss = self._value_loss(residual).mean() * self._critic_coeff()
+            if not grad:
+                return loss, residual, None
+            d_value = self._value_grad(residual, 1.0 / n)
+            grads = _mlp_backward(
+                x, hidden, d_value.unsqueeze(-1), critic.params, critic.activation
             )
-            return (objective, critic_loss, grads), stats
+            return loss, residual, grads
