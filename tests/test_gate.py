@@ -193,7 +193,9 @@ def test_raw_tensor_path_for_independent_normal_equals_the_generic_path(annealed
     generic = moved_gate("independent_normal", annealed_scale=annealed)
     generic.load_state_dict(fast.state_dict())
     generic._head = generic._prev_head = None  # what every other distribution takes
+    generic._raw_sample = False
     assert fast._head is not None and moved_gate("tanh_normal")._head is None
+    assert fast._raw_sample and not moved_gate("tanh_normal")._raw_sample
     td = obs_td(batch=(64,))
     with set_exploration_type(RANDOM):
         ratio = fast(td.clone())["ue_ratio"]
@@ -206,3 +208,12 @@ def test_raw_tensor_path_for_independent_normal_equals_the_generic_path(annealed
     assert 0 < a["ue_explore"].sum() < 64
     for key in ("action", "action_log_prob", "ue_ratio", "ue_explore", "loc", "scale"):
         torch.testing.assert_close(a[key], b[key], rtol=0, atol=1e-6, msg=key)
+    # the raw sampling is the actor's own, draw for draw: bitwise where the state explores
+    fast.tau.zero_()
+    torch.manual_seed(4)
+    a = fast(td.clone())
+    torch.manual_seed(4)
+    with set_exploration_type(RANDOM):
+        b = fast.actor(td.clone())
+    for key in ("action", "action_log_prob", "loc", "scale"):
+        assert torch.equal(a[key], b[key]), key

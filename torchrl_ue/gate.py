@@ -58,6 +58,32 @@ def _gaussian_head(actor: TensorDictModuleBase) -> TensorDictModule | None:
     return head
 
 
+def _samples_as_normal(actor: TensorDictModuleBase) -> bool:
+    """Whether the actor's forward under RANDOM is exactly: its ``(loc, scale)`` module, one
+    ``Normal(loc, scale).rsample()``, and the IndependentNormal log-density of that sample (no
+    caching, no extra samples, no generator, no projection onto the spec, no hooks), so that
+    the gate can do the same on raw tensors."""
+    head = _gaussian_head(actor)
+    if head is None:
+        return False
+    dist_module = actor.module[-1]
+    hooks = (
+        "_forward_hooks",
+        "_forward_pre_hooks",
+        "_forward_hooks_with_kwargs",
+        "_forward_pre_hooks_with_kwargs",
+    )
+    return (
+        not dist_module.cache_dist
+        and dist_module.num_samples is None
+        and getattr(dist_module, "_generator", None) is None
+        and getattr(dist_module, "_generator_key", None) is None
+        and not getattr(dist_module, "safe", False)
+        and len(dist_module.out_keys) == (2 if dist_module.return_log_prob else 1)
+        and not any(getattr(m, h, None) for m in (actor, head, dist_module) for h in hooks)
+    )
+
+
 def _per_state(mask: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
     """Reshapes a batch-shaped mask so it broadcasts against ``like``."""
     return mask.reshape(mask.shape + (1,) * (like.ndim - mask.ndim))
@@ -170,6 +196,8 @@ class UncertaintyGate(TensorDictModuleBase):
         self.register_buffer("tau", torch.zeros(()))
         self._head = _gaussian_head(actor)
         self._prev_head = _gaussian_head(self.prev_actor)
+        self._raw_sample = _samples_as_normal(actor)
+        self._returns_log_prob = self._raw_sample and actor.module[-1].return_log_prob
 
     @torch.no_grad()
     def snapshot_(self) -> None:
@@ -201,7 +229,9 @@ class UncertaintyGate(TensorDictModuleBase):
         mode = exploration_type()
         if mode not in (ExplorationType.RANDOM, None):
             return self.actor(tensordict)
-        if mode is None:
+        if self._raw_sample:
+            tensordict = self._sample_normal(tensordict)
+        elif mode is None:
             with set_exploration_type(ExplorationType.RANDOM):
                 tensordict = self.actor(tensordict)
         else:
@@ -234,6 +264,26 @@ class UncertaintyGate(TensorDictModuleBase):
                 )
         tensordict.set(self.ratio_key, ratio)
         tensordict.set(self.explore_key, explore)
+        return tensordict
+
+    def _sample_normal(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """``self.actor(tensordict)`` under RANDOM for an actor that :func:`_samples_as_normal`,
+        without the distribution objects: the same keys, the same values and the same draws
+        from the RNG (``Normal.rsample``'s ``loc + eps * scale`` with one ``normal_()``)."""
+        head = self._head
+        loc, scale = head.module(*(tensordict.get(k) for k in head.in_keys))
+        eps = torch.empty(loc.shape, dtype=loc.dtype, device=loc.device).normal_()
+        action = loc + eps * scale
+        tensordict.set(head.out_keys[0], loc)
+        tensordict.set(head.out_keys[1], scale)
+        tensordict.set(self.action_key, action)
+        if self._returns_log_prob:  # Normal.log_prob, summed over the action dimension
+            log_prob = (
+                -((action - loc) ** 2) / (2 * scale**2)
+                - scale.log()
+                - math.log(math.sqrt(2 * math.pi))
+            )
+            tensordict.set(self.log_prob_key, log_prob.sum(-1))
         return tensordict
 
     def _log_prob_at_mean(self, tensordict, dist, mean_action) -> torch.Tensor:
