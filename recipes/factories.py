@@ -16,20 +16,13 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 from tensordict.nn import AddStateIndependentNormalScale, TensorDictModule
 from torch import nn
 from torchrl.collectors import Collector, MultiSyncCollector
-from torchrl.envs import (
-    Compose,
-    DoubleToFloat,
-    GymWrapper,
-    RewardSum,
-    StepCounter,
-    TransformedEnv,
-)
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import A2CLoss, ClipPPOLoss, KLPENPPOLoss, ReinforceLoss
 
 from normalization import RunningObsNorm
 from torchrl_ue import AnnealedNormalScale, FastTanh, FusedClipPPOLoss
+from vector_env import SyncGymEnv
 
 LOSSES = ("clip_ppo", "klpen_ppo", "a2c", "reinforce")
 # "tanh" is FastTanh: torch.tanh or its sigmoid form, whichever is faster on this CPU
@@ -40,12 +33,15 @@ ACTIVATIONS = {"tanh": FastTanh, "tanh_torch": nn.Tanh, "relu": nn.ReLU, "elu": 
 # --------------------------------------------------------------------------- environments
 def make_env(
     name: str, num_envs: int, max_episode_steps: int, *, seed: int | None = None
-) -> TransformedEnv:
+) -> SyncGymEnv:
     """``num_envs`` copies of a gymnasium env in one in-process vector env.
 
     Gymnasium's default NEXT_STEP autoreset corrupts TorchRL data (all-zero
     next observations and a fake transition per episode), so autoreset is
-    DISABLED and TorchRL resets finished sub-envs itself.
+    DISABLED and TorchRL resets finished sub-envs itself. :class:`SyncGymEnv`
+    gives what ``TransformedEnv(GymWrapper(venv), Compose(DoubleToFloat(),
+    StepCounter(), RewardSum()))`` gives (float32 data, ``step_count``,
+    ``episode_reward``), at half its per-step cost.
 
     Args:
         name: gymnasium id, e.g. ``"Walker2d-v5"``.
@@ -63,7 +59,7 @@ def make_env(
         ],
         autoreset_mode=AutoresetMode.DISABLED,
     )
-    env = TransformedEnv(GymWrapper(venv), Compose(DoubleToFloat(), StepCounter(), RewardSum()))
+    env = SyncGymEnv(venv)
     if seed is not None:
         env.set_seed(seed)
     return env

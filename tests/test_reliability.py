@@ -35,7 +35,7 @@ def test_sigkill_at_random_moments_then_resume(tmp_path):
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
         )
-        time.sleep(rng.uniform(3.0, 8.0))  # ~3 s start-up, ~6 s of loop
+        time.sleep(rng.uniform(2.5, 6.0))  # ~3 s start-up, ~4 s of loop
         interrupted += proc.poll() is None
         proc.kill()  # SIGKILL: no handler, no cleanup
         proc.wait()
@@ -106,8 +106,7 @@ def test_nan_reward_stops_the_run_naming_iteration_and_quantity(
 
     def poisoned(*args, **kwargs):
         env = make_env(*args, **kwargs)
-        env.append_transform(NaNRewardAfter(300))  # 2 envs x 128 steps a batch: in batch 3
-        return env
+        return env.append_transform(NaNRewardAfter(300))  # 2 envs x 128 steps a batch: batch 3
 
     monkeypatch.setattr(factories, "make_env", poisoned)
     code, stderr = run_in_process(recipe_module, tmp_path)
