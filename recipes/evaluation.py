@@ -36,7 +36,8 @@ def _run_block(cfg, actor, start: int, stop: int, horizon: int, seed: int) -> to
         env.close()
 
 
-def _worker_block(config: dict, actor_state: dict, start: int, stop: int, horizon: int, seed: int):
+def _worker_actor(config: dict):
+    """The worker process's actor, built once (the first call also pays for the imports)."""
     global _WORKER_ACTOR
     torch.set_num_threads(1)
     cfg = OmegaConf.create(config)
@@ -45,8 +46,17 @@ def _worker_block(config: dict, actor_state: dict, start: int, stop: int, horizo
         obs_norm = make_obs_norm(spec_env) if cfg.env.normalize_obs else None
         _WORKER_ACTOR = make_actor(cfg.policy, spec_env, obs_norm)
         spec_env.close()
-    _WORKER_ACTOR.load_state_dict(actor_state)
-    return _run_block(cfg, _WORKER_ACTOR, start, stop, horizon, seed)
+    return cfg, _WORKER_ACTOR
+
+
+def _worker_block(config: dict, actor_state: dict, start: int, stop: int, horizon: int, seed: int):
+    cfg, actor = _worker_actor(config)
+    actor.load_state_dict(actor_state)
+    return _run_block(cfg, actor, start, stop, horizon, seed)
+
+
+def _warm_up(config: dict) -> None:
+    _worker_actor(config)
 
 
 class Evaluator:
@@ -65,19 +75,27 @@ class Evaluator:
         self.blocks = _blocks(int(cfg.eval.episodes), int(cfg.eval.workers))
         self._pool: ProcessPoolExecutor | None = None
         self._config = OmegaConf.to_container(cfg, resolve=True)
+        # the workers start now: their start-up (a few seconds of imports) then overlaps the
+        # first iterations instead of delaying the first evaluation
+        self._workers()
+
+    def _workers(self) -> ProcessPoolExecutor | None:
+        if self._pool is None and len(self.blocks) > 1:
+            self._pool = ProcessPoolExecutor(
+                len(self.blocks) - 1, mp_context=multiprocessing.get_context("spawn")
+            )
+            for _ in self.blocks[1:]:
+                self._pool.submit(_warm_up, self._config)
+        return self._pool
 
     def __call__(self, policy, actor, horizon: int) -> torch.Tensor:
         """One return per episode, in sub-env order."""
         (first, *others) = self.blocks
         futures: list[Future] = []
         if others:
-            if self._pool is None:
-                self._pool = ProcessPoolExecutor(
-                    len(others), mp_context=multiprocessing.get_context("spawn")
-                )
             state = {k: v.detach().clone() for k, v in actor.state_dict().items()}
             futures = [
-                self._pool.submit(_worker_block, self._config, state, a, b, horizon, self.seed)
+                self._workers().submit(_worker_block, self._config, state, a, b, horizon, self.seed)
                 for a, b in others
             ]
         # one intra-op thread, as in collection: per-step forwards are small, and a second
