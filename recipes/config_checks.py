@@ -93,6 +93,23 @@ def known_env_ids() -> set[str]:
     return set(gym.envs.registry)
 
 
+def non_box_spaces(name: str) -> str:
+    """Which of the env's observation and action spaces are not a ``Box`` ("" if both are):
+    the recipe's Gaussian policy and its vector env need continuous boxes."""
+    import gymnasium as gym
+
+    env = gym.make(name, disable_env_checker=True)
+    try:
+        spaces = {"observation": env.observation_space, "action": env.action_space}
+        return ", ".join(
+            f"its {what} space is {type(space).__name__}"
+            for what, space in spaces.items()
+            if not isinstance(space, gym.spaces.Box)
+        )
+    finally:
+        env.close()
+
+
 def validate(cfg: DictConfig) -> None:
     """Raises :class:`ConfigError` for the first value the recipe cannot run with."""
     _check(cfg, "seed", lambda v: _is_int(v) and v >= 0, "a non-negative integer")
@@ -103,6 +120,11 @@ def validate(cfg: DictConfig) -> None:
     name = _check(cfg, "env.name", lambda v: isinstance(v, str) and v != "", "a gymnasium env id")
     if name not in known_env_ids():
         raise ConfigError("env.name", name, "a registered gymnasium env id, e.g. Walker2d-v5")
+    not_boxes = non_box_spaces(name)
+    if not_boxes:
+        raise ConfigError(
+            "env.name", name, f"an env with Box observations and actions ({not_boxes})"
+        )
     num_envs = _positive_int(cfg, "env.num_envs")
     _positive_int(cfg, "env.max_episode_steps")
     _boolean(cfg, "env.normalize_obs")

@@ -22,6 +22,11 @@ BAD_CONFIGS = [
         ["env.name=Walker2d-v99"],
         "env.name='Walker2d-v99' is invalid: a registered gymnasium env id",
     ),
+    (
+        ["env.name=CartPole-v1"],
+        "env.name='CartPole-v1' is invalid: an env with Box observations and actions "
+        "(its action space is Discrete)",
+    ),
     (["loss.name=ppo2"], "loss.name='ppo2' is invalid: one of clip_ppo, klpen_ppo, a2c, reinforce"),
     (["env.num_envs=0"], "env.num_envs=0 is invalid: a positive integer"),
     (["env.max_episode_steps=2.5"], "env.max_episode_steps=2.5"),
