@@ -11,6 +11,9 @@ the returns are those of one process evaluating all episodes.
 from __future__ import annotations
 
 import multiprocessing
+import os
+import threading
+import time
 from concurrent.futures import Future, ProcessPoolExecutor
 
 import torch
@@ -34,6 +37,18 @@ def _run_block(cfg, actor, start: int, stop: int, horizon: int, seed: int) -> to
         return evaluate(env, actor, horizon)
     finally:
         env.close()
+
+
+def _exit_with_parent(parent: int) -> None:
+    """A worker's initializer: a daemon thread ends the worker once the trainer is gone (a
+    SIGKILLed trainer would otherwise leave it waiting for work forever)."""
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(1.0)
+        os._exit(0)
+
+    threading.Thread(target=watch, daemon=True, name="exit-with-parent").start()
 
 
 def _worker_actor(config: dict):
@@ -82,7 +97,10 @@ class Evaluator:
     def _workers(self) -> ProcessPoolExecutor | None:
         if self._pool is None and len(self.blocks) > 1:
             self._pool = ProcessPoolExecutor(
-                len(self.blocks) - 1, mp_context=multiprocessing.get_context("spawn")
+                len(self.blocks) - 1,
+                mp_context=multiprocessing.get_context("spawn"),
+                initializer=_exit_with_parent,
+                initargs=(os.getpid(),),
             )
             for _ in self.blocks[1:]:
                 self._pool.submit(_warm_up, self._config)

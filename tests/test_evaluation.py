@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
 import sys
+import time
 
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
-from tests.recipe_helpers import ROOT
+from tests.recipe_helpers import ROOT, recipe_command
 
 sys.path.insert(0, str(ROOT / "recipes"))
 from evaluation import Evaluator, _blocks  # noqa: E402
@@ -42,3 +45,47 @@ def test_episodes_over_several_processes_give_the_returns_of_one(workers):
             episodes.close()
     assert results[1].shape == (6,) and results[1].std() > 0  # different episodes per env
     torch.testing.assert_close(results[workers], results[1], rtol=0, atol=1e-4)
+
+
+def _spawned_children(pid: int) -> set[int]:
+    """The multiprocessing-spawned processes whose parent is ``pid``."""
+    found = set()
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat") as f:
+                ppid = int(f.read().rsplit(")", 1)[1].split()[1])
+            with open(f"/proc/{entry}/cmdline", "rb") as f:
+                spawned = b"spawn_main" in f.read()
+        except (OSError, IndexError, ValueError):
+            continue
+        if ppid == pid and spawned:
+            found.add(int(entry))
+    return found
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_evaluation_workers_end_when_the_trainer_is_killed(tmp_path):
+    proc = subprocess.Popen(
+        recipe_command(tmp_path, "eval.workers=2", "collector.total_frames=1000000"),
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        deadline, workers = time.monotonic() + 60, set()
+        while not workers and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.2)
+            workers = _spawned_children(proc.pid)  # started with the run, before any evaluation
+        assert workers, "no evaluation worker was started"
+    finally:
+        proc.kill()  # SIGKILL: no cleanup in the trainer
+        proc.wait()
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and any(os.path.exists(f"/proc/{w}") for w in workers):
+        time.sleep(0.2)
+    alive = [w for w in workers if os.path.exists(f"/proc/{w}")]
+    for w in alive:  # do not leave them behind, even when the test fails
+        os.kill(w, 9)
+    assert not alive, "evaluation workers outlived the killed trainer"
