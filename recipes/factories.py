@@ -22,7 +22,7 @@ from torchrl.objectives import A2CLoss, ClipPPOLoss, KLPENPPOLoss, ReinforceLoss
 
 from normalization import RunningObsNorm
 from torchrl_ue import AnnealedNormalScale, FastTanh, FusedClipPPOLoss
-from vector_env import SyncGymEnv
+from vector_env import DropInfo, SyncGymEnv
 
 LOSSES = ("clip_ppo", "klpen_ppo", "a2c", "reinforce")
 # "tanh" is FastTanh: torch.tanh or its sigmoid form, whichever is faster on this CPU
@@ -54,7 +54,9 @@ def make_env(
     """
     venv = SyncVectorEnv(
         [
-            lambda: gym.make(name, max_episode_steps=max_episode_steps, disable_env_checker=True)
+            lambda: DropInfo(
+                gym.make(name, max_episode_steps=max_episode_steps, disable_env_checker=True)
+            )
             for _ in range(num_envs)
         ],
         autoreset_mode=AutoresetMode.DISABLED,

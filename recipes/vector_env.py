@@ -11,6 +11,7 @@ compares every key of a long rollout with partial resets, bit for bit), about ha
 
 from __future__ import annotations
 
+import gymnasium as gym
 import numpy as np
 import torch
 from gymnasium import spaces
@@ -31,6 +32,19 @@ def _box_spec(space: spaces.Box, n: int):
     if low.isinf().all() and high.isinf().all():
         return Unbounded(shape, dtype=torch.float32)
     return Bounded(low.expand(shape).clone(), high.expand(shape).clone(), shape)
+
+
+class DropInfo(gym.Wrapper):
+    """A sub-env whose ``info`` is always ``{}``: ``SyncVectorEnv`` merges the sub-envs' info
+    dicts at every step (Walker2d's reward terms and positions), which :class:`SyncGymEnv`
+    never reads; ~110 µs per step of 16 Walker2d envs (`docs/performance.md`)."""
+
+    def step(self, action):
+        obs, reward, terminated, truncated, _ = self.env.step(action)
+        return obs, reward, terminated, truncated, {}
+
+    def reset(self, **kwargs):
+        return self.env.reset(**kwargs)[0], {}
 
 
 class SyncGymEnv(EnvBase):

@@ -14,6 +14,7 @@ from torchrl.envs.utils import check_env_specs
 from tests.recipe_helpers import ROOT
 
 sys.path.insert(0, str(ROOT / "recipes"))
+from factories import make_env  # noqa: E402
 from vector_env import SyncGymEnv  # noqa: E402
 
 SPECS = ("full_observation_spec", "full_action_spec", "full_reward_spec", "full_done_spec")
@@ -49,11 +50,12 @@ def rollout(env, actions):
 @pytest.mark.parametrize("name, horizon", [("Walker2d-v5", 20), ("Pendulum-v1", 40)])
 def test_same_specs_and_same_rollout_with_partial_resets_as_the_torchrl_stack(name, horizon):
     n = 5
-    expected_env, env = reference(name, n, horizon), SyncGymEnv(venv(name, n, horizon))
+    expected_env = reference(name, n, horizon)
+    expected_env.set_seed(3)
+    env = make_env(name, n, horizon, seed=3)  # the recipe's: SyncGymEnv over DropInfo sub-envs
+    assert isinstance(env, SyncGymEnv)
     for attr in (*SPECS, "full_state_spec"):
         assert getattr(env, attr) == getattr(expected_env, attr), attr
-    for e in (expected_env, env):
-        e.set_seed(3)
     g = torch.Generator().manual_seed(0)
     # large actions, beyond the bounds: gymnasium must get them unclipped, as from GymWrapper
     actions = [1.5 * torch.randn(env.action_spec.shape, generator=g) for _ in range(150)]
