@@ -2,11 +2,11 @@
 
 The recipe's environment used to be ``TransformedEnv(GymWrapper(SyncVectorEnv(...,
 autoreset_mode=DISABLED)), Compose(DoubleToFloat(), StepCounter(), RewardSum()))``. That stack
-costs ~1 ms per vector step on top of gymnasium (the wrapper's readers, three transforms
-each stepping and resetting a TensorDict, and the partial-reset bookkeeping), a third of a
-collector worker's time outside MuJoCo (`docs/performance.md`). :class:`SyncGymEnv` does the
-same in one place: the same keys, specs, values and seeding (`tests/test_vector_env.py`
-compares every key of a long rollout with partial resets, bit for bit), about half the cost.
+costs ~1 ms per vector step of 16 Walker2d envs on top of gymnasium (the wrapper's readers,
+three transforms each stepping and resetting a TensorDict, the partial-reset bookkeeping), next
+to ~1.6 ms of MuJoCo physics (`docs/performance.md`). :class:`SyncGymEnv` does the same in one
+place: the same keys, specs, values and seeding (`tests/test_vector_env.py` compares every key
+of a long rollout with partial resets, bit for bit), at about half that overhead.
 """
 
 from __future__ import annotations

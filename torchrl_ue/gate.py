@@ -269,7 +269,9 @@ class UncertaintyGate(TensorDictModuleBase):
     def _sample_normal(self, tensordict: TensorDictBase) -> TensorDictBase:
         """``self.actor(tensordict)`` under RANDOM for an actor that :func:`_samples_as_normal`,
         without the distribution objects: the same keys, the same values and the same draws
-        from the RNG (``Normal.rsample``'s ``loc + eps * scale`` with one ``normal_()``)."""
+        from the RNG (``Normal.rsample``'s ``loc + eps * scale`` with one ``normal_()``). No
+        argument validation: a NaN ``loc`` goes into the batch (the recipe's guards stop there)
+        instead of raising in ``Normal.__init__``."""
         head = self._head
         loc, scale = head.module(*(tensordict.get(k) for k in head.in_keys))
         eps = torch.empty(loc.shape, dtype=loc.dtype, device=loc.device).normal_()
