@@ -14,6 +14,7 @@ from typing import Any
 from omegaconf import DictConfig, ListConfig
 
 from factories import ACTIVATIONS, LOSSES
+from vector_env import non_box_spaces
 
 LOGGER_PACKAGES = {"csv": None, "tensorboard": "tensorboard", "wandb": "wandb", "mlflow": "mlflow"}
 
@@ -93,21 +94,17 @@ def known_env_ids() -> set[str]:
     return set(gym.envs.registry)
 
 
-def non_box_spaces(name: str) -> str:
-    """Which of the env's observation and action spaces are not a ``Box`` ("" if both are):
-    the recipe's Gaussian policy and its vector env need continuous boxes."""
+def _non_box_spaces(name: str) -> str:
+    """Which of the env's spaces the recipe's vector env and Gaussian policy cannot take
+    (``vector_env.non_box_spaces``), as words; "" if none."""
     import gymnasium as gym
 
     env = gym.make(name, disable_env_checker=True)
     try:
-        spaces = {"observation": env.observation_space, "action": env.action_space}
-        return ", ".join(
-            f"its {what} space is {type(space).__name__}"
-            for what, space in spaces.items()
-            if not isinstance(space, gym.spaces.Box)
-        )
+        kinds = non_box_spaces(env.observation_space, env.action_space)
     finally:
         env.close()
+    return ", ".join(f"its {what} space is {kind}" for what, kind in kinds.items())
 
 
 def validate(cfg: DictConfig) -> None:
@@ -120,7 +117,7 @@ def validate(cfg: DictConfig) -> None:
     name = _check(cfg, "env.name", lambda v: isinstance(v, str) and v != "", "a gymnasium env id")
     if name not in known_env_ids():
         raise ConfigError("env.name", name, "a registered gymnasium env id, e.g. Walker2d-v5")
-    not_boxes = non_box_spaces(name)
+    not_boxes = _non_box_spaces(name)
     if not_boxes:
         raise ConfigError(
             "env.name", name, f"an env with Box observations and actions ({not_boxes})"

@@ -21,7 +21,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from factories import evaluate, make_actor, make_env, make_obs_norm
 
-_WORKER_ACTOR = None  # the worker process's copy of the actor, built on its first block
+_WORKER_ACTOR = None  # the worker process's copy of the actor, built by its warm-up
 
 
 def _blocks(episodes: int, workers: int) -> list[tuple[int, int]]:

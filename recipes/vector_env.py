@@ -34,6 +34,13 @@ def _box_spec(space: spaces.Box, n: int):
     return Bounded(low.expand(shape).clone(), high.expand(shape).clone(), shape)
 
 
+def non_box_spaces(observation_space: spaces.Space, action_space: spaces.Space) -> dict[str, str]:
+    """``{"observation" | "action": type name}`` for those of the two spaces that are not a
+    ``Box`` (empty when both are): what :class:`SyncGymEnv` cannot take."""
+    given = {"observation": observation_space, "action": action_space}
+    return {what: type(s).__name__ for what, s in given.items() if not isinstance(s, spaces.Box)}
+
+
 class DropInfo(gym.Wrapper):
     """A sub-env whose ``info`` is always ``{}``: ``SyncVectorEnv`` merges the sub-envs' info
     dicts at every step (Walker2d's reward terms and positions), which :class:`SyncGymEnv`
@@ -82,11 +89,10 @@ class SyncGymEnv(EnvBase):
                 "gymnasium's own autoreset would hide the last observation of each episode."
             )
         obs_space, act_space = venv.single_observation_space, venv.single_action_space
-        for name, space in (("observation", obs_space), ("action", act_space)):
-            if not isinstance(space, spaces.Box):
-                raise ValueError(
-                    f"SyncGymEnv needs a Box {name} space, got {type(space).__name__}."
-                )
+        unsupported = non_box_spaces(obs_space, act_space)
+        if unsupported:
+            name, kind = next(iter(unsupported.items()))
+            raise ValueError(f"SyncGymEnv needs a Box {name} space, got {kind}.")
         n = venv.num_envs
         super().__init__(batch_size=torch.Size([n]))
         self.venv = venv

@@ -5,7 +5,7 @@
 - :class:`AnnealedNormalScale`: the paper's linearly annealed, non-learned exploration std.
 - :mod:`torchrl_ue.functional`: the formulas (ratio, threshold, posterior uncertainty).
 - :class:`FusedClipPPOLoss`: ``ClipPPOLoss`` with a hand-written forward and backward (MLP models).
-- :class:`FastTanh`: ``nn.Tanh`` through the (several times faster) CPU sigmoid kernel.
+- :class:`FastTanh`: ``nn.Tanh`` through the faster of two CPU kernels (measured per process).
 """
 
 from torchrl_ue import functional
