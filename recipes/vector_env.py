@@ -75,8 +75,7 @@ class SyncGymEnv(EnvBase):
         >>> venv = SyncVectorEnv([lambda: gym.make("Pendulum-v1")] * 2,
         ...                      autoreset_mode=AutoresetMode.DISABLED)
         >>> env = SyncGymEnv(venv)
-        >>> env.set_seed(0)
-        1
+        >>> _ = env.set_seed(0)  # returns the seed for the next env, as EnvBase.set_seed
         >>> td = env.rollout(3)
         >>> td["next", "episode_reward"].shape, td["next", "step_count"][:, -1].tolist()
         (torch.Size([2, 3, 1]), [[3], [3]])
