@@ -8,6 +8,8 @@ Contenders run in fresh processes, alternating, ``--repeats`` times each:
 - ``recipe U=0.96``: ``recipes/ppo_ue.py experiment=paper`` (Walker2d-v5), U = 0.96;
 - ``recipe U=1.0``: the same with U = 1.0 (the gate still computes ratios; it gates nothing);
 - ``recipe U=0.96, ClipPPOLoss`` (``--unfused``): the same with ``loss.fused=false``;
+- ``recipe U=0.96, critic in the trainer`` (``--one-process``): the same with
+  ``optim.critic_process=false`` (the critic's epochs after the actor's, in the trainer);
 - ``SB3 PPO n_envs=1`` / ``n_envs=8``: Stable-Baselines3 PPO on the same update settings
   (2,048 frames per update, 80 epochs, full batch, clip 0.2); needs ``pip install -e ".[bench]"``;
 - ``raw stepping``: gymnasium ``SyncVectorEnv`` with random actions, no learning (the ceiling);
@@ -151,6 +153,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument(
         "--unfused", action="store_true", help="also the recipe with ClipPPOLoss (loss.fused=false)"
     )
+    parser.add_argument(
+        "--one-process",
+        action="store_true",
+        help="also the recipe with the critic's epochs in the trainer (optim.critic_process=false)",
+    )
     args = parser.parse_args(argv)
 
     contenders = {
@@ -161,6 +168,11 @@ def main(argv: list[str] | None = None) -> None:
         name = "recipe U=0.96, ClipPPOLoss"
         contenders[name] = lambda wd, i: recipe(
             0.96, args.frames, wd, f"u096_unfused_{i}", "loss.fused=false", name=name
+        )
+    if args.one_process:
+        one = "recipe U=0.96, critic in the trainer"
+        contenders[one] = lambda wd, i: recipe(
+            0.96, args.frames, wd, f"u096_one_{i}", "optim.critic_process=false", name=one
         )
     skipped = []
     if importlib.util.find_spec("stable_baselines3") is not None:
@@ -209,6 +221,8 @@ def main(argv: list[str] | None = None) -> None:
     pairs = [("recipe U=1.0", 0.95, "")]
     if args.unfused:
         pairs.append(("recipe U=0.96, ClipPPOLoss", None, " (the fused loss's gain)"))
+    if args.one_process:
+        pairs.append(("recipe U=0.96, critic in the trainer", None, " (the critic process's gain)"))
     sb3 = [name for name in med if name.startswith("SB3")]
     if sb3:
         pairs.append((max(sb3, key=med.get), 2.0, " (the better SB3)"))

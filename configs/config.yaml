@@ -43,6 +43,9 @@ optim:
   epochs: 80                 # K
   minibatch_size: 2048       # = frames_per_batch: full batch
   max_grad_norm: 0.5
+  critic_process: auto       # the critic's epochs in a second process beside the actor's (same
+                             # numbers as one process at one thread each); auto: for clip_ppo
+                             # with threads.train >= 2 | true | false
 
 advantage:
   gamma: 0.99

@@ -13,6 +13,7 @@ from typing import Any
 
 from omegaconf import DictConfig, ListConfig
 
+import critic_process
 from factories import ACTIVATIONS, LOSSES
 from vector_env import non_box_spaces
 
@@ -182,6 +183,16 @@ def validate(cfg: DictConfig) -> None:
             raise ConfigError(
                 "loss.fused", True, f"the fused loss cannot run {unsupported}; use auto or false"
             )
+    separate = _check(
+        cfg, "optim.critic_process", lambda v: v in (True, False, "auto"), "auto, true or false"
+    )
+    not_separable = critic_process.unsupported(cfg)
+    if separate is True and not_separable:
+        raise ConfigError(
+            "optim.critic_process",
+            True,
+            f"the critic's epochs cannot run apart with {not_separable}; use auto or false",
+        )
     if loss == "klpen_ppo":
         _positive_number(cfg, "loss.dtarg")
         _positive_number(cfg, "loss.beta")

@@ -163,8 +163,12 @@ def make_critic(critic_cfg, env, obs_norm: RunningObsNorm | None = None) -> Valu
     return ValueOperator(_with_norm(obs_norm, net), in_keys=["observation"])
 
 
-def make_loss(loss_cfg, actor, critic):
-    """The configured on-policy loss, given the bare actor (never the gate)."""
+def make_loss(loss_cfg, actor, critic, *, critic_term: bool = True):
+    """The configured on-policy loss, given the bare actor (never the gate).
+
+    ``critic_term=False``: without the value loss (critic coefficient 0), for a trainer whose
+    critic is trained elsewhere (:class:`critic_process.CriticProcess`); GAE still reads the
+    critic."""
     name = loss_cfg.name
     # functional=False: the loss calls the modules themselves instead of swapping their
     # parameters in at every call (same values, ~5 % faster per update; benchmarks/update.py)
@@ -176,7 +180,7 @@ def make_loss(loss_cfg, actor, critic):
     ppo = {
         **common,
         **entropy,
-        "critic_coeff": float(loss_cfg.get("critic_coeff", 0.0)),
+        "critic_coeff": float(loss_cfg.get("critic_coeff", 0.0)) if critic_term else 0.0,
         "loss_critic_type": "l2",
         "normalize_advantage": bool(loss_cfg.get("normalize_advantage", False)),
     }

@@ -33,6 +33,8 @@ sys.path.insert(0, RECIPES)
 # Launcher workers (joblib, submitit) unpickle the helpers by module name: let them find them.
 os.environ["PYTHONPATH"] = os.pathsep.join(filter(None, [RECIPES, os.environ.get("PYTHONPATH")]))
 from config_checks import ConfigError, validate  # noqa: E402
+from critic_process import CriticProcess, CriticProcessError, wanted  # noqa: E402
+from epochs import epoch_orders, minibatches  # noqa: E402
 from evaluation import Evaluator  # noqa: E402
 from factories import (  # noqa: E402
     make_actor,
@@ -55,21 +57,12 @@ from run_io import (  # noqa: E402
     save_checkpoint,
     set_rng_state,
 )
-from torchrl_ue import ThresholdScheduler, UncertaintyGate  # noqa: E402
+from torchrl_ue import FusedClipPPOLoss, ThresholdScheduler, UncertaintyGate  # noqa: E402
 
 CONFIGS = str(Path(__file__).resolve().parents[1] / "configs")
 CHECKPOINT = "checkpoint.pt"
 FAILED = "FAILED"
 DIAGNOSTICS = ("kl_approx", "clip_fraction", "entropy")
-
-
-def minibatches(flat, size: int):
-    """One epoch: the whole batch as it is (no copy) when ``size`` covers it, else shuffled slices."""
-    if size >= flat.numel():
-        yield flat
-        return
-    for idx in torch.randperm(flat.numel()).split(size):
-        yield flat[idx]
 
 
 class RunFailed(SystemExit):
@@ -151,20 +144,33 @@ def train(cfg: DictConfig, run_dir: Path) -> None:
     std_schedule = scale_schedule(actor)  # None when the std is learned
     gate = UncertaintyGate(actor, eps=cfg.ue.eps)
     scheduler = ThresholdScheduler(gate, uncertainty=cfg.ue.uncertainty)
+    # The critic's epochs in their own process (optim.critic_process): the trainer's loss then
+    # holds the actor's terms only, and the process the critic's (recipes/critic_process.py).
+    separate_critic = wanted(cfg)
     # the loss gets the bare actor: the gate stays on the collector
-    loss_module = make_loss(cfg.loss, actor, critic)
+    loss_module = make_loss(cfg.loss, actor, critic, critic_term=not separate_critic)
     advantage = GAE(
         gamma=cfg.advantage.gamma,
         lmbda=cfg.advantage.lmbda,
         value_network=critic,
         average_gae=False,
     )
+    trained = actor.parameters() if separate_critic else loss_module.parameters()
     optim = torch.optim.Adam(  # fused: one kernel for all parameters (~2x faster step on CPU)
-        loss_module.parameters(), lr=cfg.optim.lr, eps=cfg.optim.adam_eps, fused=True
+        trained, lr=cfg.optim.lr, eps=cfg.optim.adam_eps, fused=True
     )
     # Clipped per network: one global norm would let the critic's (unnormalised-return) gradient
     # shrink the actor's step.
-    clip_groups = [list(actor.parameters()), list(critic.parameters())]
+    clip_groups = [list(actor.parameters())]
+    if not separate_critic:
+        clip_groups.append(list(critic.parameters()))
+    critic_epochs = (
+        CriticProcess(cfg, critic, fused=isinstance(loss_module, FusedClipPPOLoss))
+        if separate_critic
+        else None
+    )
+    # the update's intra-op threads: one of them goes to the critic process when there is one
+    train_threads = max(1, cfg.threads.train - 1) if separate_critic else cfg.threads.train
     epochs, minibatch_size = cfg.optim.epochs, cfg.optim.minibatch_size
     max_grad_norm = float(cfg.optim.max_grad_norm)  # read once: DictConfig access is slow per epoch
 
@@ -178,12 +184,21 @@ def train(cfg: DictConfig, run_dir: Path) -> None:
         tests.clear()
         starts.clear()
     else:
+        if ("critic_optim" in state) != separate_critic:
+            fail(
+                f"error: cannot resume from {run_dir / CHECKPOINT}: it was written with the "
+                f"critic's epochs {'in' if 'critic_optim' in state else 'not in'} their own "
+                f"process; set optim.critic_process={str('critic_optim' in state).lower()}",
+                run_dir,
+            )
         try:
             gate.load_state_dict(state["gate"])
             critic.load_state_dict(state["critic"])
             loss_module.load_state_dict(state["loss"])
             scheduler.load_state_dict(state["scheduler"])
             optim.load_state_dict(state["optim"])
+            if critic_epochs is not None:
+                critic_epochs.load_optimizer_state(state["critic_optim"])
         except (KeyError, RuntimeError, ValueError) as err:
             fail(f"error: cannot resume from {run_dir / CHECKPOINT}: {err}", run_dir)
         frames, iteration, wall_before = state["frames"], state["iteration"], state["wall_time"]
@@ -233,6 +248,11 @@ def train(cfg: DictConfig, run_dir: Path) -> None:
                 "loss": loss_module.state_dict(),
                 "scheduler": scheduler.state_dict(),
                 "optim": optim.state_dict(),
+                **(
+                    {"critic_optim": critic_epochs.optimizer_state()}
+                    if critic_epochs is not None
+                    else {}
+                ),
                 "rng": rng_state(),
                 "config": OmegaConf.to_container(cfg, resolve=True),
             },
@@ -266,7 +286,7 @@ def train(cfg: DictConfig, run_dir: Path) -> None:
         torch.set_num_threads(cfg.threads.collect)
         for data in collector:
             collected = time.perf_counter()
-            torch.set_num_threads(cfg.threads.train)
+            torch.set_num_threads(train_threads)
             iteration += 1
             frames += data.numel()
             done = data["next", "done"].squeeze(-1)
@@ -279,10 +299,13 @@ def train(cfg: DictConfig, run_dir: Path) -> None:
             with torch.no_grad():
                 advantage(data)
             flat = data.reshape(-1)
+            orders = epoch_orders(flat.numel(), epochs, minibatch_size)
+            if critic_epochs is not None:  # the critic's epochs start in the other process
+                critic_epochs.start(flat, orders, lr=optim.param_groups[0]["lr"])
             sums: dict[str, float] = {}
             steps = 0
-            for _ in range(epochs):
-                for batch in minibatches(flat, minibatch_size):
+            for order in orders:
+                for batch in minibatches(flat, minibatch_size, order):
                     terms = loss_module(batch)
                     total_loss = sum(v for k, v in terms.items() if k.startswith("loss_"))
                     require_finite(iteration, "loss", total_loss.detach())
@@ -295,6 +318,10 @@ def train(cfg: DictConfig, run_dir: Path) -> None:
                         if key.startswith("loss_") or key in DIAGNOSTICS:
                             sums[key] = sums.get(key, 0.0) + value.detach().mean().item()
                     steps += 1
+            if critic_epochs is not None:
+                for value in critic_epochs.wait():  # the critic's loss at each step
+                    require_finite(iteration, "critic loss", torch.tensor(value))
+                    sums["loss_critic"] = sums.get("loss_critic", 0.0) + value
             updated = time.perf_counter()
             if std_schedule is not None:
                 std_schedule.step(data.numel())
@@ -353,10 +380,14 @@ def train(cfg: DictConfig, run_dir: Path) -> None:
             resumed = time.perf_counter()
     except NonFiniteError as err:
         fail(err, run_dir, status=3)
+    except CriticProcessError as err:
+        fail(f"error: iteration {iteration}: {err}", run_dir, status=1)
     finally:
         bar.close()
         collector.shutdown()
         test_episodes.close()
+        if critic_epochs is not None:
+            critic_epochs.close()
 
 
 if __name__ == "__main__":

@@ -51,6 +51,15 @@ BAD_CONFIGS = [
         "the fused loss cannot run a learned std (policy.std=learned); use auto or false",
     ),
     (["loss.fused=true", "critic.activation=elu"], "cannot run critic.activation=elu"),
+    (["optim.critic_process=maybe"], "optim.critic_process='maybe' is invalid: auto, true or"),
+    (
+        ["optim.critic_process=true", "loss=a2c"],
+        "the critic's epochs cannot run apart with loss.name=a2c (only clip_ppo); use auto or false",
+    ),
+    (
+        ["optim.critic_process=true", "loss.critic_coeff=0"],
+        "cannot run apart with loss.critic_coeff=0 (no critic term)",
+    ),
     (["logger.backend=neptune"], "logger.backend='neptune' is invalid: one of csv"),
     (["resume=true"], "holds no checkpoint.pt to resume from"),
 ]

@@ -132,9 +132,9 @@ def test_minibatches_full_batch_is_the_batch_itself_else_a_partition(recipe_modu
     from tensordict import TensorDict
 
     flat = TensorDict({"x": torch.arange(10)}, batch_size=[10])
-    (whole,) = list(recipe_module.minibatches(flat, 10))
+    (whole,) = list(recipe_module.minibatches(flat, 10, None))
     assert whole is flat  # no copy for full-batch epochs
-    parts = list(recipe_module.minibatches(flat, 4))
+    parts = list(recipe_module.minibatches(flat, 4, torch.randperm(10)))
     assert [p.numel() for p in parts] == [4, 4, 2]
     assert sorted(torch.cat([p["x"] for p in parts]).tolist()) == list(range(10))
 
