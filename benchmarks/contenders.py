@@ -22,14 +22,14 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 ENV_ID = "Walker2d-v5"
 
 
-def raw_stepping(frames: int, n_envs: int, horizon: int) -> dict:
+def raw_stepping(frames: int, n_envs: int, horizon: int, seed: int = 0) -> dict:
     """gymnasium SyncVectorEnv with random actions, no learning: the ceiling."""
     venv = SyncVectorEnv(
         [lambda: gym.make(ENV_ID, max_episode_steps=horizon) for _ in range(n_envs)],
         autoreset_mode=AutoresetMode.SAME_STEP,
     )
-    venv.reset(seed=0)
-    venv.action_space.seed(0)
+    venv.reset(seed=seed)
+    venv.action_space.seed(seed)
     steps = frames // n_envs
     start = time.perf_counter()
     for _ in range(steps):
@@ -39,14 +39,14 @@ def raw_stepping(frames: int, n_envs: int, horizon: int) -> dict:
     return {"frames": steps * n_envs, "seconds": seconds}
 
 
-def sb3_ppo(frames: int, n_envs: int, horizon: int) -> dict:
+def sb3_ppo(frames: int, n_envs: int, horizon: int, seed: int = 0) -> dict:
     """Stable-Baselines3 PPO on the paper's update settings: 2,048 frames per update,
     80 epochs over the full batch, clip 0.2 (SB3's default 64x64 tanh MLP)."""
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.env_util import make_vec_env
 
-    env = make_vec_env(ENV_ID, n_envs=n_envs, seed=0, env_kwargs={"max_episode_steps": horizon})
+    env = make_vec_env(ENV_ID, n_envs=n_envs, seed=seed, env_kwargs={"max_episode_steps": horizon})
     model = PPO(
         "MlpPolicy",
         env,
@@ -54,7 +54,7 @@ def sb3_ppo(frames: int, n_envs: int, horizon: int) -> dict:
         batch_size=2048,
         n_epochs=80,
         clip_range=0.2,
-        seed=0,
+        seed=seed,
         device="cpu",
         verbose=0,
     )
@@ -68,7 +68,7 @@ def sb3_ppo(frames: int, n_envs: int, horizon: int) -> dict:
     }
 
 
-def gate_forward(frames: int, n_envs: int, horizon: int) -> dict:
+def gate_forward(frames: int, n_envs: int, horizon: int, seed: int = 0) -> dict:
     """Controlled gate cost: the policy forward on one vector step of ``n_envs`` observations,
     bare actor vs UncertaintyGate (threshold at the median ratio, so half the states exploit),
     same weights, same inputs. ``frames`` forward calls of each, interleaved."""
@@ -118,10 +118,11 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=100_000)
     parser.add_argument("--n-envs", type=int, default=8)
     parser.add_argument("--horizon", type=int, default=512)
+    parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
-    np.random.seed(0)
+    np.random.seed(args.seed)
     run = {"sb3": sb3_ppo, "raw": raw_stepping, "gate": gate_forward}[args.which]
-    print(json.dumps(run(args.frames, args.n_envs, args.horizon)))
+    print(json.dumps(run(args.frames, args.n_envs, args.horizon, args.seed)))
 
 
 if __name__ == "__main__":

@@ -3,7 +3,10 @@
     python benchmarks/throughput.py                         # 100k frames, 3 repeats
     python benchmarks/throughput.py --frames 4096 --repeats 1 --markdown /tmp/perf.md
 
-Contenders run in fresh processes, alternating, ``--repeats`` times each:
+Contenders run in fresh processes, alternating, ``--repeats`` times each, round ``i`` with seed
+``i`` for all of them: the cost of a run depends on its trajectory (MuJoCo's step takes ~80 to
+~150 µs with the walker's contacts, so a policy that crawls collects slower than one that
+walks), and one seed for every round would measure one trajectory per contender:
 
 - ``recipe U=0.96``: ``recipes/ppo_ue.py experiment=paper`` (Walker2d-v5), U = 0.96;
 - ``recipe U=1.0``: the same with U = 1.0 (the gate still computes ratios; it gates nothing);
@@ -85,11 +88,12 @@ PHASES: dict[str, list[dict[str, float]]] = {}  # recipe contender -> per-run ph
 
 
 def recipe(
-    uncertainty: float, frames: int, workdir: Path, tag: str, *extra: str, name: str = ""
+    uncertainty: float, frames: int, workdir: Path, tag: str, *extra: str, name: str = "", seed=0
 ) -> tuple[float, int]:
     run_dir = workdir / tag
     cmd = [
         sys.executable, "recipes/ppo_ue.py", "experiment=paper", f"ue.uncertainty={uncertainty}",
+        f"seed={seed}",
         f"collector.total_frames={frames}", "eval.episodes=1", "eval.max_steps=1",
         f"eval.interval={10**9}", f"checkpoint.interval={10**9}", f"hydra.run.dir={run_dir}",
         *extra,
@@ -107,13 +111,14 @@ def recipe(
     return int(rows[-1]["frames"]) / float(rows[-1]["wall_time"]), peak
 
 
-def contender(which: str, frames: int, n_envs: int) -> tuple[float, int]:
+def contender(which: str, frames: int, n_envs: int, seed: int = 0) -> tuple[float, int]:
     cmd = [
         sys.executable,
         "benchmarks/contenders.py",
         which,
         f"--frames={frames}",
         f"--n-envs={n_envs}",
+        f"--seed={seed}",
     ]
     result, peak = run_measured(cmd)
     data = json.loads(result.stdout.strip().splitlines()[-1])
@@ -161,27 +166,27 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
 
     contenders = {
-        "recipe U=0.96": lambda wd, i: recipe(0.96, args.frames, wd, f"u096_{i}"),
-        "recipe U=1.0": lambda wd, i: recipe(1.0, args.frames, wd, f"u100_{i}"),
+        "recipe U=0.96": lambda wd, i: recipe(0.96, args.frames, wd, f"u096_{i}", seed=i),
+        "recipe U=1.0": lambda wd, i: recipe(1.0, args.frames, wd, f"u100_{i}", seed=i),
     }
     if args.unfused:
         name = "recipe U=0.96, ClipPPOLoss"
         contenders[name] = lambda wd, i: recipe(
-            0.96, args.frames, wd, f"u096_unfused_{i}", "loss.fused=false", name=name
+            0.96, args.frames, wd, f"u096_unfused_{i}", "loss.fused=false", name=name, seed=i
         )
     if args.one_process:
         one = "recipe U=0.96, critic in the trainer"
         contenders[one] = lambda wd, i: recipe(
-            0.96, args.frames, wd, f"u096_one_{i}", "optim.critic_process=false", name=one
+            0.96, args.frames, wd, f"u096_one_{i}", "optim.critic_process=false", name=one, seed=i
         )
     skipped = []
     if importlib.util.find_spec("stable_baselines3") is not None:
-        contenders["SB3 PPO n_envs=1"] = lambda wd, i: contender("sb3", args.frames, 1)
-        contenders["SB3 PPO n_envs=8"] = lambda wd, i: contender("sb3", args.frames, 8)
+        contenders["SB3 PPO n_envs=1"] = lambda wd, i: contender("sb3", args.frames, 1, i)
+        contenders["SB3 PPO n_envs=8"] = lambda wd, i: contender("sb3", args.frames, 8, i)
     else:
         skipped.append('SB3 PPO (not installed: pip install -e ".[bench]")')
     contenders[f"raw stepping x{args.raw_envs}"] = lambda wd, i: contender(
-        "raw", args.frames, args.raw_envs
+        "raw", args.frames, args.raw_envs, i
     )
 
     fps: dict[str, list[float]] = {name: [] for name in contenders}
