@@ -122,9 +122,25 @@ def test_a_dead_critic_process_is_a_clear_error():
         proc.close()
 
 
+def test_a_run_with_the_critic_process_resumes(tmp_path):
+    apart = ("optim.critic_process=true", "policy.annealing_frames=1024")
+    run_recipe(tmp_path, *apart, "collector.total_frames=512")
+    run_recipe(tmp_path, *apart, "resume=true")
+    metrics = read_csv(tmp_path / "metrics.csv")
+    assert [int(r["iteration"]) for r in metrics] == [1, 2, 3, 4]
+    state = torch.load(tmp_path / "checkpoint.pt", weights_only=False)
+    assert state["frames"] == 1024
+    adam = torch.load(__import__("io").BytesIO(state["critic_optim"]), weights_only=False)
+    assert all(int(s["step"]) == 16 for s in adam["state"].values())  # 4 x 2 epochs x 2 batches
+
+
 def test_resume_with_the_other_kind_of_update_is_refused(tmp_path):
     run_recipe(
-        tmp_path, "collector.total_frames=256", "eval.interval=256", "checkpoint.interval=256"
+        tmp_path,
+        "optim.critic_process=true",
+        "collector.total_frames=256",
+        "eval.interval=256",
+        "checkpoint.interval=256",
     )
     proc = run_recipe(tmp_path, "resume=true", "optim.critic_process=false", check=False)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr

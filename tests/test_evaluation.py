@@ -67,8 +67,14 @@ def _spawned_children(pid: int) -> set[int]:
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_evaluation_workers_end_when_the_trainer_is_killed(tmp_path):
+    # and the critic process (recipes/critic_process.py), spawned the same way
     proc = subprocess.Popen(
-        recipe_command(tmp_path, "eval.workers=2", "collector.total_frames=1000000"),
+        recipe_command(
+            tmp_path,
+            "eval.workers=2",
+            "optim.critic_process=true",
+            "collector.total_frames=1000000",
+        ),
         cwd=ROOT,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,

@@ -139,6 +139,19 @@ def test_minibatches_full_batch_is_the_batch_itself_else_a_partition(recipe_modu
     assert sorted(torch.cat([p["x"] for p in parts]).tolist()) == list(range(10))
 
 
+def test_epoch_orders_draw_one_permutation_per_epoch_or_nothing():
+    sys.path.insert(0, str(ROOT / "recipes"))
+    from epochs import epoch_orders
+
+    state = torch.get_rng_state()
+    assert epoch_orders(256, 3, 256) == [None, None, None]
+    assert torch.equal(torch.get_rng_state(), state)  # full-batch epochs draw nothing
+    orders = epoch_orders(10, 3, 4)
+    torch.set_rng_state(state)
+    assert all(torch.equal(o, torch.randperm(10)) for o in orders)  # the draws of the old loop
+    assert all(sorted(o.tolist()) == list(range(10)) for o in orders)
+
+
 def test_provenance_names_the_loaded_code_not_a_later_checkout(monkeypatch):
     # a sweep worker imports the recipe once and keeps running that code after new commits:
     # `commit` is what the process loaded, `head` what the checkout holds at this start
