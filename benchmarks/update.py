@@ -5,6 +5,7 @@ split into its parts, against a plain-PyTorch floor of the same arithmetic.
     python benchmarks/update.py --threads 2 --updates 3 --compile
     python benchmarks/update.py --versus tanh_torch     # FastTanh against nn.Tanh
     python benchmarks/update.py --threads 2 --fused     # FusedClipPPOLoss against ClipPPOLoss
+    python benchmarks/update.py --threads 2 --fused --critic-process
 
 Variants, alternated update by update, on the same synthetic batch (the cost of the
 arithmetic does not depend on the values) and the recipe's own models:
@@ -15,7 +16,10 @@ arithmetic does not depend on the values) and the recipe's own models:
 - ``recipe, fused loss``: the same epoch body with ``FusedClipPPOLoss`` (``--fused``; the
   recipe's default, ``loss.fused=auto``), on copies of the same models;
 - ``plain torch``: the same networks, loss and optimiser written as bare tensor code
-  (no TensorDict, no distribution object): the floor any library pays.
+  (no TensorDict, no distribution object): the floor any library pays;
+- ``recipe, fused loss, critic process`` (``--critic-process``): the recipe's default update,
+  the actor's epochs here at one thread and the critic's in a
+  :class:`critic_process.CriticProcess` at one (whatever ``--threads`` says).
 
 Prints ms per update (median, min, max) and, for the recipe, the split of an epoch into
 forward / backward / clip / step / logging reads.
@@ -43,10 +47,12 @@ BATCH = 2048
 
 def build(seed: int = 0, activation: str = "tanh", fused: bool = False):
     cfg = OmegaConf.load(ROOT / "configs" / "config.yaml")
-    for part in ("experiment/paper.yaml", "loss/clip_ppo.yaml"):
+    for key in ("defaults", "hydra"):  # the groups are merged by hand below
+        cfg.pop(key)
+    for part in ("env/walker2d.yaml", "loss/clip_ppo.yaml", "experiment/paper.yaml"):
         extra = OmegaConf.load(ROOT / "configs" / part)
-        if part.startswith("loss"):
-            extra = OmegaConf.create({"loss": extra})
+        if part.startswith(("env", "loss")):
+            extra = OmegaConf.create({part.split("/")[0]: extra})
         cfg = OmegaConf.merge(cfg, extra)
     cfg.policy.activation = cfg.critic.activation = activation
     cfg.loss.fused = fused
@@ -144,6 +150,11 @@ def main() -> None:
     )
     parser.add_argument("--versus", default=None, help="a second activation, alternated")
     parser.add_argument("--fused", action="store_true", help="also time FusedClipPPOLoss")
+    parser.add_argument(
+        "--critic-process",
+        action="store_true",
+        help="also time the recipe's default: the critic's epochs in a second process",
+    )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
 
@@ -176,6 +187,30 @@ def main() -> None:
         variants[f"recipe ({args.activation}), fused loss"] = lambda: recipe_update(
             cfg3, actor3, critic3, loss3, batch3, optim3
         )
+    critic_process = None
+    if args.critic_process:
+        from critic_process import CriticProcess
+        from epochs import epoch_orders
+
+        cfg4, actor4, critic4, _, batch4 = build(activation=args.activation, fused=True)
+        actor_loss = make_loss(cfg4.loss, actor4, critic4, critic_term=False)
+        optim4 = torch.optim.Adam(
+            actor4.parameters(), lr=cfg.optim.lr, eps=cfg.optim.adam_eps, fused=True
+        )
+        critic_process = CriticProcess(cfg4, critic4, fused=True)
+
+        def apart() -> None:
+            threads = torch.get_num_threads()
+            torch.set_num_threads(1)
+            try:
+                orders = epoch_orders(BATCH, cfg4.optim.epochs, cfg4.optim.minibatch_size)
+                critic_process.start(batch4, orders, lr=cfg4.optim.lr)
+                recipe_update(cfg4, actor4, critic4, actor_loss, batch4, optim4)
+                critic_process.wait()
+            finally:
+                torch.set_num_threads(threads)
+
+        variants[f"recipe ({args.activation}), fused loss, critic process"] = apart
     if args.compile:
         compiled = torch.compile(loss_module)
         start = time.perf_counter()
@@ -192,6 +227,8 @@ def main() -> None:
             start = time.perf_counter()
             fn()
             times[name].append((time.perf_counter() - start) * 1e3)
+    if critic_process is not None:
+        critic_process.close()
     split: dict[str, float] = {}
     recipe_update(cfg, actor, critic, loss_module, batch, optim, timings=split)
 

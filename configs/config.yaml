@@ -11,7 +11,8 @@ seed: 0
 resume: false          # true: continue hydra.run.dir from its checkpoint; auto: if there is one
 threads:               # torch.set_num_threads per phase (measured: benchmarks/, docs/performance.md)
   collect: 1           # small per-step forwards: extra threads only cost
-  train: 2             # full-batch epochs: both cores help
+  train: 2             # full-batch epochs: both cores help (with optim.critic_process, one
+                       # runs the actor's epochs, the other the critic's process)
 
 collector:
   frames_per_batch: 2048     # T_u, the update interval

@@ -29,6 +29,7 @@ from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict
 
 from epochs import minibatches
+from torchrl_ue.activations import set_tanh_kernel, tanh_kernel
 
 CRITIC_LOSSES = ("clip_ppo",)
 
@@ -93,9 +94,10 @@ def critic_epochs(loss_module, critic, optim, batch, orders, minibatch_size, max
     return values
 
 
-def _serve(conn, config: dict, fused: bool) -> None:
+def _serve(conn, config: dict, fused: bool, kernel: str) -> None:
     """The process's loop: one request at a time until ``None`` or the trainer is gone."""
     torch.set_num_threads(1)
+    set_tanh_kernel(kernel)  # the trainer's FastTanh kernel, not one measured again here
     loss_module, critic = _build(config, fused)
     keys = (critic.in_keys[0], loss_module.tensor_keys.value_target)
     optim = torch.optim.Adam(
@@ -175,14 +177,16 @@ class CriticProcess:
 
     def __init__(self, cfg: DictConfig, critic, *, fused: bool) -> None:
         self.critic = critic
-        self._keys: tuple | None = None
         self._busy = False
         config = OmegaConf.to_container(cfg, resolve=True)
         context = multiprocessing.get_context("spawn")
         self._conn, child = context.Pipe()
         # started now: its imports and models overlap the first collection
         self._process = context.Process(
-            target=_serve, args=(child, config, fused), daemon=True, name="critic-epochs"
+            target=_serve,
+            args=(child, config, fused, tanh_kernel()),
+            daemon=True,
+            name="critic-epochs",
         )
         with _default_start_method_spawn():
             self._process.start()
