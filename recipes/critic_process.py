@@ -7,7 +7,8 @@ process, one after the other at two intra-op threads, the second core idles thro
 per-epoch ops; :class:`CriticProcess` runs the critic's epochs in a second process at one
 thread while the trainer runs the actor's at one: the same arithmetic as the sequential update
 at one thread (``tests/test_critic_process.py`` compares the parameters bit for bit), in about
-60 % of the time (`docs/performance.md`).
+three quarters of the time of the sequential update at two threads (``benchmarks/update.py
+--threads 2 --fused --critic-process``: 213 -> 162 ms; `docs/performance.md`).
 
 The process builds its own actor, critic and loss from the run's config (as the evaluation
 workers do), gets the critic's state (weights and normaliser statistics) and the batch's
