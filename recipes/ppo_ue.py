@@ -125,6 +125,12 @@ def train(cfg: DictConfig, run_dir: Path) -> None:
         try:
             state = load_checkpoint(run_dir / CHECKPOINT)
             check_compatible(state.get("config", {}), OmegaConf.to_container(cfg, resolve=True))
+            written_apart = "critic_optim" in state
+            if written_apart != wanted(cfg):
+                raise CheckpointError(
+                    f"it was written with the critic's epochs {'in' if written_apart else 'not in'}"
+                    f" their own process; set optim.critic_process={str(written_apart).lower()}"
+                )
         except CheckpointError as err:
             fail(f"error: cannot resume from {run_dir / CHECKPOINT}: {err}", run_dir)
         if state["frames"] >= cfg.collector.total_frames:
@@ -184,13 +190,6 @@ def train(cfg: DictConfig, run_dir: Path) -> None:
         tests.clear()
         starts.clear()
     else:
-        if ("critic_optim" in state) != separate_critic:
-            fail(
-                f"error: cannot resume from {run_dir / CHECKPOINT}: it was written with the "
-                f"critic's epochs {'in' if 'critic_optim' in state else 'not in'} their own "
-                f"process; set optim.critic_process={str('critic_optim' in state).lower()}",
-                run_dir,
-            )
         try:
             gate.load_state_dict(state["gate"])
             critic.load_state_dict(state["critic"])
@@ -200,6 +199,8 @@ def train(cfg: DictConfig, run_dir: Path) -> None:
             if critic_epochs is not None:
                 critic_epochs.load_optimizer_state(state["critic_optim"])
         except (KeyError, RuntimeError, ValueError) as err:
+            if critic_epochs is not None:  # a sweep goes on in this process: do not leave it
+                critic_epochs.close()
             fail(f"error: cannot resume from {run_dir / CHECKPOINT}: {err}", run_dir)
         frames, iteration, wall_before = state["frames"], state["iteration"], state["wall_time"]
         next_eval, next_ckpt = state["next_eval"], state["next_ckpt"]

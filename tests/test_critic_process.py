@@ -142,6 +142,8 @@ def test_resume_with_the_other_kind_of_update_is_refused(tmp_path):
         "eval.interval=256",
         "checkpoint.interval=256",
     )
+    before = (tmp_path / "config.yaml").read_text()
     proc = run_recipe(tmp_path, "resume=true", "optim.critic_process=false", check=False)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert "set optim.critic_process=true" in proc.stderr
+    assert (tmp_path / "config.yaml").read_text() == before  # refused before writing anything
