@@ -208,10 +208,15 @@ class CriticProcess:
             raise CriticProcessError(f"the critic process answered {reply[0]!r}, not {expected!r}")
         return reply[1:]
 
-    def _request(self, *request) -> None:
+    def wait_ready(self) -> None:
+        """Blocks until the process has built its models (its start-up: imports, the models);
+        raises :class:`CriticProcessError` if it died on the way."""
         if not self._ready:
             self._receive("ready")
             self._ready = True
+
+    def _request(self, *request) -> None:
+        self.wait_ready()
         self._conn.send(request)
 
     def start(self, batch, orders, *, lr: float, value_key="value_target") -> None:

@@ -8,11 +8,13 @@ from __future__ import annotations
 
 import math
 import sys
+from collections.abc import Callable
 from functools import partial
 
 import gymnasium as gym
 import torch
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
+from tensordict import TensorDict
 from tensordict.nn import AddStateIndependentNormalScale, TensorDictModule
 from torch import nn
 from torchrl.collectors import Collector, MultiSyncCollector
@@ -90,6 +92,26 @@ def make_collector(env_cfg, collector_cfg, policy, *, total_frames: int, postpro
         collector = MultiSyncCollector([make] * workers, policy, num_sub_threads=1, **kwargs)
     collector.set_seed(seed)
     return collector
+
+
+def policy_sync(collector, policy) -> Callable[[], None]:
+    """What to call after each update so that the collector acts with the trainer's policy.
+
+    A ``MultiSyncCollector`` on CPU (TorchRL 0.14's default ``SharedMemWeightSyncScheme``)
+    moves the policy's parameters and buffers into shared memory and binds them as the workers'
+    own: every in-place change in the trainer (Adam's step, the gate's threshold and snapshot,
+    the normaliser's statistics, the annealed std) is already the workers', and
+    ``update_policy_weights_()`` would copy the shared buffers onto themselves and wait for
+    each worker's acknowledgement (~7 ms per call, `docs/performance.md`). For it this returns
+    a no-op; otherwise (one process, or a policy not in shared memory)
+    ``collector.update_policy_weights_``. ``tests/test_collection.py`` checks that the workers
+    follow the trainer's in-place changes without the call.
+    """
+    if isinstance(collector, MultiSyncCollector) and all(
+        t.is_shared() for t in TensorDict.from_module(policy).values(True, True)
+    ):
+        return lambda: None
+    return collector.update_policy_weights_
 
 
 # --------------------------------------------------------------------------- models

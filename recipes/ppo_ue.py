@@ -20,6 +20,7 @@ import traceback
 from pathlib import Path
 
 import hydra
+import pandas  # noqa: F401 - imported by tensordict at the first module call (note below)
 import torch
 from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
@@ -28,6 +29,8 @@ from torchrl.objectives.value import GAE
 from torchrl.record.loggers import get_logger
 from tqdm import tqdm
 
+# pandas: tensordict imports it at a process's first TensorDictModule call, in the trainer the
+# first GAE (~0.1 s inside the first update); imported above with the others instead.
 RECIPES = str(Path(__file__).resolve().parent)
 sys.path.insert(0, RECIPES)
 # Launcher workers (joblib, submitit) unpickle the helpers by module name: let them find them.
@@ -43,6 +46,7 @@ from factories import (  # noqa: E402
     make_env,
     make_loss,
     make_obs_norm,
+    policy_sync,
     scale_schedule,
 )
 from guards import NonFiniteError, require_finite  # noqa: E402
@@ -234,6 +238,9 @@ def train(cfg: DictConfig, run_dir: Path) -> None:
         postproc=guarded_schedule,
         seed=cfg.seed + iteration,  # a resumed run does not replay the same env seeds
     )
+    # after each update: weights, tau, snapshot, statistics to the workers (a no-op where they
+    # share the trainer's memory)
+    sync_policy = policy_sync(collector, gate)
 
     def checkpoint() -> None:
         save_checkpoint(
@@ -281,9 +288,11 @@ def train(cfg: DictConfig, run_dir: Path) -> None:
 
     # ---- training loop ------------------------------------------------------------------
     bar = tqdm(total=total, initial=frames, unit="frames", dynamic_ncols=True)
-    start = time.perf_counter()
-    tick = resumed = start  # resumed: when the loop went back to the collector
     try:
+        if critic_epochs is not None:  # its start-up is set-up, as the collector workers' is:
+            critic_epochs.wait_ready()  # the first update would otherwise wait for it
+        start = time.perf_counter()
+        tick = resumed = start  # resumed: when the loop went back to the collector
         torch.set_num_threads(cfg.threads.collect)
         for data in collector:
             collected = time.perf_counter()
@@ -328,7 +337,7 @@ def train(cfg: DictConfig, run_dir: Path) -> None:
                 std_schedule.step(data.numel())
             if obs_norm is not None:  # after the epochs: the loss saw the batch's own statistics
                 obs_norm.update_(data["observation"])
-            collector.update_policy_weights_()  # to the workers: weights, tau, snapshot, statistics
+            sync_policy()
 
             now = time.perf_counter()
             stats = scheduler.stats

@@ -10,8 +10,9 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import ProbabilisticTensorDictModule, TensorDictModule, TensorDictModuleBase
 from torch import distributions as D
 from torch import nn
+from torch.nn import functional as F
 from torchrl.envs.utils import ExplorationType, exploration_type, set_exploration_type
-from torchrl.modules import IndependentNormal
+from torchrl.modules import MLP, IndependentNormal
 
 from torchrl_ue.functional import action_distance_ratio
 
@@ -87,6 +88,49 @@ def _samples_as_normal(actor: TensorDictModuleBase) -> bool:
 def _per_state(mask: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
     """Reshapes a batch-shaped mask so it broadcasts against ``like``."""
     return mask.reshape(mask.shape + (1,) * (like.ndim - mask.ndim))
+
+
+_HOOKS = ("_forward_hooks", "_forward_pre_hooks")
+_LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))  # as torch.distributions.Normal.log_prob
+_CONTAINERS = (nn.Sequential, MLP)  # whose forward on one tensor is their children in turn
+
+
+def _chain(module: nn.Module) -> tuple[list[nn.Module], list[nn.Module]] | None:
+    """``(leaves, modules)`` when ``module`` on one input is its leaf modules applied one after
+    the other (nested ``nn.Sequential`` and TorchRL ``MLP`` containers, exactly those types,
+    an ``MLP`` without output reshape), ``modules`` being every module of the tree; else
+    ``None``. :func:`_run_chain` then computes ``module(x)`` without ``nn.Module.__call__``'s
+    dispatch at each level (the same ops, so the same values)."""
+    if type(module) not in _CONTAINERS:
+        return [module], [module]
+    if type(module) is MLP and module._reshape_out:
+        return None
+    leaves, modules = [], [module]
+    for child in module:
+        sub = _chain(child)
+        if sub is None:
+            return None
+        leaves += sub[0]
+        modules += sub[1]
+    return leaves, modules
+
+
+def _run_chain(chain: tuple[list[nn.Module], list[nn.Module]], x: torch.Tensor):
+    """``module(x)`` for a :func:`_chain` of it; through ``__call__`` if a hook appeared."""
+    leaves, modules = chain
+    if _global_hooks() or any(getattr(m, h) for m in modules for h in _HOOKS):
+        for m in leaves:
+            x = m(x)
+        return x
+    for m in leaves:
+        x = F.linear(x, m.weight, m.bias) if type(m) is nn.Linear else m.forward(x)
+    return x
+
+
+def _global_hooks() -> bool:
+    from torch.nn.modules import module as _module
+
+    return bool(_module._global_forward_hooks or _module._global_forward_pre_hooks)
 
 
 class UncertaintyGate(TensorDictModuleBase):
@@ -196,6 +240,11 @@ class UncertaintyGate(TensorDictModuleBase):
         self.register_buffer("tau", torch.zeros(()))
         self._head = _gaussian_head(actor)
         self._prev_head = _gaussian_head(self.prev_actor)
+        # the heads' networks as flat chains of leaf modules where they are (one input)
+        self._head_chain = self._prev_chain = None
+        if self._head is not None and len(self._head.in_keys) == 1:
+            self._head_chain = _chain(self._head.module)
+            self._prev_chain = _chain(self._prev_head.module)
         self._raw_sample = _samples_as_normal(actor)
         self._returns_log_prob = self._raw_sample and actor.module[-1].return_log_prob
 
@@ -219,8 +268,7 @@ class UncertaintyGate(TensorDictModuleBase):
         """
         with torch.no_grad():
             if self._prev_head is not None:  # loc of an IndependentNormal, on raw tensors
-                head = self._prev_head
-                return head.module(*(tensordict.get(k) for k in head.in_keys))[0]
+                return self._head_params(self._prev_head, self._prev_chain, tensordict)[0]
             # the deterministic part alone: it samples nothing, so no interaction-type context
             params = self.prev_actor.det_part(tensordict.select(*self.in_keys))
             return deterministic_action(_dist_module(self.prev_actor).get_dist(params))
@@ -230,8 +278,8 @@ class UncertaintyGate(TensorDictModuleBase):
         if mode not in (ExplorationType.RANDOM, None):
             return self.actor(tensordict)
         if self._raw_sample:
-            tensordict = self._sample_normal(tensordict)
-        elif mode is None:
+            return self._gate_normal(tensordict)
+        if mode is None:
             with set_exploration_type(ExplorationType.RANDOM):
                 tensordict = self.actor(tensordict)
         else:
@@ -266,34 +314,51 @@ class UncertaintyGate(TensorDictModuleBase):
         tensordict.set(self.explore_key, explore)
         return tensordict
 
-    def _sample_normal(self, tensordict: TensorDictBase) -> TensorDictBase:
-        """``self.actor(tensordict)`` under RANDOM for an actor that :func:`_samples_as_normal`,
-        without the distribution objects: the same keys, the same values and the same draws
-        from the RNG (``Normal.rsample``'s ``loc + eps * scale`` with one ``normal_()``). No
-        argument validation: a NaN ``loc`` goes into the batch (the recipe's guards stop there)
-        instead of raising in ``Normal.__init__``."""
+    def _gate_normal(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """The gate for an actor that :func:`_samples_as_normal`, on raw tensors: what
+        ``self.actor(tensordict)`` under RANDOM writes (the same keys, the same values and the
+        same draws from the RNG: ``Normal.rsample``'s ``loc + eps * scale`` with one
+        ``normal_()``, ``Normal.log_prob`` summed), gated as :meth:`forward` gates any actor,
+        each key written once. No argument validation: a NaN ``loc`` goes into the batch (the
+        recipe's guards stop there) instead of raising in ``Normal.__init__``."""
         head = self._head
-        loc, scale = head.module(*(tensordict.get(k) for k in head.in_keys))
+        with torch.no_grad():
+            prev_loc = self._head_params(self._prev_head, self._prev_chain, tensordict)[0]
+        loc, scale = self._head_params(head, self._head_chain, tensordict)
         eps = torch.empty(loc.shape, dtype=loc.dtype, device=loc.device).normal_()
         action = loc + eps * scale
+        log_scale = scale.log()
+        log_prob = None
+        if self._returns_log_prob:  # Normal.log_prob, summed over the action dimension
+            log_prob = (-((action - loc) ** 2) / (2 * scale**2) - log_scale - _LOG_SQRT_2PI).sum(-1)
+        ratio = action_distance_ratio(loc.detach(), prev_loc, self.eps)
+        explore = ratio >= self.tau
+        if not bool(explore.all()):
+            action = torch.where(_per_state(explore, action), action, loc)
+            if log_prob is not None:  # at the mean: the sum of -log(scale) - log(sqrt(2 pi))
+                log_prob = torch.where(explore, log_prob, (-log_scale - _LOG_SQRT_2PI).sum(-1))
         tensordict.set(head.out_keys[0], loc)
         tensordict.set(head.out_keys[1], scale)
         tensordict.set(self.action_key, action)
-        if self._returns_log_prob:  # Normal.log_prob, summed over the action dimension
-            log_prob = (
-                -((action - loc) ** 2) / (2 * scale**2)
-                - scale.log()
-                - math.log(math.sqrt(2 * math.pi))
-            )
-            tensordict.set(self.log_prob_key, log_prob.sum(-1))
+        if log_prob is not None:
+            tensordict.set(self.log_prob_key, log_prob)
+        tensordict.set(self.ratio_key, ratio)
+        tensordict.set(self.explore_key, explore)
         return tensordict
+
+    @staticmethod
+    def _head_params(head: TensorDictModule, chain, tensordict: TensorDictBase):
+        """``head.module`` on the tensordict's inputs: ``(loc, scale)``."""
+        if chain is not None:
+            return _run_chain(chain, tensordict.get(head.in_keys[0]))
+        return head.module(*(tensordict.get(k) for k in head.in_keys))
 
     def _log_prob_at_mean(self, tensordict, dist, mean_action) -> torch.Tensor:
         if dist is not None:
             return dist.log_prob(mean_action)
         # an IndependentNormal's density at its loc: the sum of -log(scale) - log(sqrt(2 pi))
         scale = tensordict.get(self._head.out_keys[1])
-        return (-scale.log() - math.log(math.sqrt(2 * math.pi))).sum(-1)
+        return (-scale.log() - _LOG_SQRT_2PI).sum(-1)
 
     def extra_repr(self) -> str:
         return f"tau={self.tau.item():.4g}, eps={self.eps:g}"
