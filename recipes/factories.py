@@ -62,6 +62,7 @@ def make_env(
             for _ in range(num_envs)
         ],
         autoreset_mode=AutoresetMode.DISABLED,
+        copy=False,  # SyncGymEnv copies the observations itself (as float32)
     )
     env = SyncGymEnv(venv)
     if seed is not None:

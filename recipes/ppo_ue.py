@@ -317,7 +317,8 @@ def train(cfg: DictConfig, run_dir: Path) -> None:
             for order in orders:
                 for batch in minibatches(flat, minibatch_size, order):
                     terms = loss_module(batch)
-                    total_loss = sum(v for k, v in terms.items() if k.startswith("loss_"))
+                    losses = [v for k, v in terms.items() if k.startswith("loss_")]
+                    total_loss = sum(losses[1:], losses[0])  # no `0 +` node in the graph
                     require_finite(iteration, "loss", total_loss.detach())
                     optim.zero_grad()
                     total_loss.backward()

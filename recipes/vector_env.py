@@ -67,7 +67,8 @@ class SyncGymEnv(EnvBase):
 
     Args:
         venv: a ``SyncVectorEnv`` with ``autoreset_mode=AutoresetMode.DISABLED`` and ``Box``
-            observation and action spaces.
+            observation and action spaces (``copy=False`` spares it a copy of the observations:
+            they are always copied here).
 
     Examples:
         >>> import gymnasium as gym
@@ -119,16 +120,18 @@ class SyncGymEnv(EnvBase):
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get("action").detach().cpu().numpy()
         obs, reward, terminated, truncated, _ = self.venv.step(action)
-        reward = torch.from_numpy(np.asarray(reward)).to(torch.float32).unsqueeze(-1)
-        terminated = torch.from_numpy(terminated).unsqueeze(-1)
-        truncated = torch.from_numpy(truncated).unsqueeze(-1)
+        # the casts and the done column in numpy (the same values as torch's casts, at a
+        # fraction of the per-op cost on arrays of 16), one torch.from_numpy each
+        n = self.batch_size[0]
+        reward = torch.from_numpy(np.asarray(reward, dtype=np.float32).reshape(n, 1))
+        column = (n, 1)
         return TensorDict._new_unsafe(
             {
-                "observation": torch.from_numpy(obs).to(torch.float32),
+                "observation": torch.from_numpy(obs.astype(np.float32)),  # a copy, always
                 "reward": reward,
-                "done": terminated | truncated,
-                "terminated": terminated,
-                "truncated": truncated,
+                "done": torch.from_numpy((terminated | truncated).reshape(column)),
+                "terminated": torch.from_numpy(terminated.reshape(column)),
+                "truncated": torch.from_numpy(truncated.reshape(column)),
                 "step_count": tensordict.get("step_count") + 1,
                 "episode_reward": tensordict.get("episode_reward") + reward,
             },
@@ -144,7 +147,7 @@ class SyncGymEnv(EnvBase):
         zeros = torch.zeros((n, 1), dtype=torch.bool)
         return TensorDict._new_unsafe(
             {
-                "observation": torch.from_numpy(obs).to(torch.float32),
+                "observation": torch.from_numpy(obs.astype(np.float32)),  # a copy, always
                 "step_count": torch.zeros((n, 1), dtype=torch.int64),
                 "episode_reward": torch.zeros((n, 1), dtype=torch.float32),
                 "done": zeros,
