@@ -72,7 +72,9 @@ def _build(config: dict, fused: bool):
     actor = make_actor(cfg.policy, spec_env, obs_norm)
     critic = make_critic(cfg.critic, spec_env, obs_norm)
     spec_env.close()
-    return make_loss(cfg.loss, actor, critic), critic
+    loss = make_loss(cfg.loss, actor, critic)
+    loss.log_explained_variance = False  # loss_critic's third output, never read here
+    return loss, critic
 
 
 def critic_epochs(loss_module, critic, optim, batch, orders, minibatch_size, max_grad_norm):

@@ -312,7 +312,7 @@ def train(cfg: DictConfig, run_dir: Path) -> None:
             orders = epoch_orders(flat.numel(), epochs, minibatch_size)
             if critic_epochs is not None:  # the critic's epochs start in the other process
                 critic_epochs.start(flat, orders, lr=optim.param_groups[0]["lr"])
-            sums: dict[str, float] = {}
+            logged: dict[str, list[torch.Tensor]] = {}  # read once after the epochs
             steps = 0
             for order in orders:
                 for batch in minibatches(flat, minibatch_size, order):
@@ -327,8 +327,11 @@ def train(cfg: DictConfig, run_dir: Path) -> None:
                     optim.step()
                     for key, value in terms.items():
                         if key.startswith("loss_") or key in DIAGNOSTICS:
-                            sums[key] = sums.get(key, 0.0) + value.detach().mean().item()
+                            value = value.detach()
+                            logged.setdefault(key, []).append(value.mean() if value.ndim else value)
                     steps += 1
+            # summed in step order, as floats: the same sums as reading each step's value
+            sums = {key: sum(torch.stack(v).tolist()) for key, v in logged.items()}
             if critic_epochs is not None:
                 for value in critic_epochs.wait():  # the critic's loss at each step
                     require_finite(iteration, "critic loss", torch.tensor(value))
