@@ -217,3 +217,28 @@ def test_raw_tensor_path_for_independent_normal_equals_the_generic_path(annealed
         b = fast.actor(td.clone())
     for key in ("action", "action_log_prob", "loc", "scale"):
         assert torch.equal(a[key], b[key]), key
+
+
+def test_raw_path_runs_the_heads_leaf_by_leaf_and_respects_hooks():
+    gate = moved_gate("independent_normal", annealed_scale=True)
+    leaves, modules = gate._head_chain
+    assert [type(m).__name__ for m in leaves][:3] == ["Linear", "Tanh", "Linear"]
+    assert gate._prev_chain[0][0] is not leaves[0]  # the snapshot's own modules
+    td = obs_td(batch=(8,))
+    calls = []
+    handle = leaves[0].register_forward_hook(lambda m, i, o: calls.append(1) or o * 0)
+    try:
+        with set_exploration_type(RANDOM):
+            torch.manual_seed(5)
+            a = gate(td.clone())
+            torch.manual_seed(5)
+            b = gate.actor(td.clone())
+    finally:
+        handle.remove()
+    assert len(calls) == 2  # the hook ran, and changed the output, in both calls
+    for key in ("action", "action_log_prob", "loc", "scale"):
+        assert torch.equal(a[key], b[key]), key
+    with set_exploration_type(RANDOM):
+        torch.manual_seed(5)
+        c = gate(td.clone())
+    assert not torch.equal(a["loc"], c["loc"])  # no hook: the network's own output again
