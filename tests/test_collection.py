@@ -66,19 +66,24 @@ def test_collector_threshold_follows_formula_after_every_batch():
     assert any(0.0 < f < 1.0 for f in fractions[2:])
 
 
-def test_multisync_collector_carries_tau_and_snapshot_to_workers():
-    torch.manual_seed(0)
-    gate = pendulum_gate()
-    sched = ThresholdScheduler(gate, uncertainty=0.5)
+def two_worker_collector(gate, sched, total_frames):
     collector = MultiSyncCollector(
         [make_pendulum_env, make_pendulum_env],
         gate,
         frames_per_batch=80,
-        total_frames=320,
+        total_frames=total_frames,
         postproc=sched,
         auto_register_policy_transforms=False,
     )
     collector.set_seed(0)
+    return collector
+
+
+def test_multisync_collector_carries_tau_and_snapshot_to_workers():
+    torch.manual_seed(0)
+    gate = pendulum_gate()
+    sched = ThresholdScheduler(gate, uncertainty=0.5)
+    collector = two_worker_collector(gate, sched, total_frames=320)
     tau_k, fractions = 0.0, []
     try:
         for k, data in enumerate(collector):
@@ -110,15 +115,7 @@ def test_multisync_workers_follow_in_place_changes_without_a_weight_update():
     torch.manual_seed(0)
     gate = pendulum_gate()
     sched = ThresholdScheduler(gate, uncertainty=0.5)
-    collector = MultiSyncCollector(
-        [make_pendulum_env, make_pendulum_env],
-        gate,
-        frames_per_batch=80,
-        total_frames=400,
-        postproc=sched,
-        auto_register_policy_transforms=False,
-    )
-    collector.set_seed(0)
+    collector = two_worker_collector(gate, sched, total_frames=400)
     sync = policy_sync(collector, gate)
     assert sync is not collector.update_policy_weights_  # shared: nothing to send
     tau_k, fractions = 0.0, []
