@@ -63,15 +63,11 @@ def _to_numpy(state: dict) -> dict:
 
 def _build(config: dict, fused: bool):
     """The process's loss (for ``loss_critic``) and critic, built from the run's config."""
-    from factories import make_actor, make_critic, make_env, make_loss, make_obs_norm
+    from factories import make_loss, make_models
 
     cfg = OmegaConf.create(config)
     cfg.loss.fused = fused  # as the trainer's loss resolved it (no second "auto" message)
-    spec_env = make_env(cfg.env.name, 1, cfg.env.max_episode_steps)
-    obs_norm = make_obs_norm(spec_env) if cfg.env.normalize_obs else None
-    actor = make_actor(cfg.policy, spec_env, obs_norm)
-    critic = make_critic(cfg.critic, spec_env, obs_norm)
-    spec_env.close()
+    actor, critic, _ = make_models(cfg)
     loss = make_loss(cfg.loss, actor, critic)
     loss.log_explained_variance = False  # loss_critic's third output, never read here
     return loss, critic

@@ -19,7 +19,7 @@ from concurrent.futures import Future, ProcessPoolExecutor
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from factories import evaluate, make_actor, make_env, make_obs_norm
+from factories import evaluate, make_env, make_models
 
 _WORKER_ACTOR = None  # the worker process's copy of the actor, built by its warm-up
 
@@ -57,10 +57,7 @@ def _worker_actor(config: dict):
     torch.set_num_threads(1)
     cfg = OmegaConf.create(config)
     if _WORKER_ACTOR is None:
-        spec_env = make_env(cfg.env.name, 1, cfg.env.max_episode_steps)
-        obs_norm = make_obs_norm(spec_env) if cfg.env.normalize_obs else None
-        _WORKER_ACTOR = make_actor(cfg.policy, spec_env, obs_norm)
-        spec_env.close()
+        _WORKER_ACTOR = make_models(cfg, critic=False)[0]
     return cfg, _WORKER_ACTOR
 
 

@@ -186,6 +186,20 @@ def make_critic(critic_cfg, env, obs_norm: RunningObsNorm | None = None) -> Valu
     return ValueOperator(_with_norm(obs_norm, net), in_keys=["observation"])
 
 
+def make_models(cfg, *, critic: bool = True):
+    """``(actor, critic, obs_norm)`` of a run from its config (env, policy and critic groups),
+    in the trainer's order of construction; one env is made for its specs. ``critic`` is
+    ``None`` when not asked for, ``obs_norm`` (shared by both models) when not configured."""
+    spec_env = make_env(cfg.env.name, 1, cfg.env.max_episode_steps)
+    try:
+        obs_norm = make_obs_norm(spec_env) if cfg.env.normalize_obs else None
+        actor = make_actor(cfg.policy, spec_env, obs_norm)
+        value = make_critic(cfg.critic, spec_env, obs_norm) if critic else None
+    finally:
+        spec_env.close()
+    return actor, value, obs_norm
+
+
 def make_loss(loss_cfg, actor, critic, *, critic_term: bool = True):
     """The configured on-policy loss, given the bare actor (never the gate).
 

@@ -40,12 +40,9 @@ from critic_process import CriticProcess, CriticProcessError, wanted  # noqa: E4
 from epochs import epoch_orders, minibatches  # noqa: E402
 from evaluation import Evaluator  # noqa: E402
 from factories import (  # noqa: E402
-    make_actor,
     make_collector,
-    make_critic,
-    make_env,
     make_loss,
-    make_obs_norm,
+    make_models,
     policy_sync,
     scale_schedule,
 )
@@ -146,11 +143,7 @@ def train(cfg: DictConfig, run_dir: Path) -> None:
     OmegaConf.save(cfg, run_dir / "config.yaml", resolve=True)
 
     # ---- models, gate, loss -------------------------------------------------------------
-    spec_env = make_env(cfg.env.name, 1, cfg.env.max_episode_steps)  # for the specs only
-    obs_norm = make_obs_norm(spec_env) if cfg.env.normalize_obs else None  # shared, in the models
-    actor = make_actor(cfg.policy, spec_env, obs_norm)
-    critic = make_critic(cfg.critic, spec_env, obs_norm)
-    spec_env.close()
+    actor, critic, obs_norm = make_models(cfg)  # obs_norm: shared, inside both models
     std_schedule = scale_schedule(actor)  # None when the std is learned
     gate = UncertaintyGate(actor, eps=cfg.ue.eps)
     scheduler = ThresholdScheduler(gate, uncertainty=cfg.ue.uncertainty)

@@ -122,9 +122,8 @@ class SyncGymEnv(EnvBase):
         obs, reward, terminated, truncated, _ = self.venv.step(action)
         # the casts and the done column in numpy (the same values as torch's casts, at a
         # fraction of the per-op cost on arrays of 16), one torch.from_numpy each
-        n = self.batch_size[0]
-        reward = torch.from_numpy(np.asarray(reward, dtype=np.float32).reshape(n, 1))
-        column = (n, 1)
+        column = (self.batch_size[0], 1)
+        reward = torch.from_numpy(np.asarray(reward, dtype=np.float32).reshape(column))
         return TensorDict._new_unsafe(
             {
                 "observation": torch.from_numpy(obs.astype(np.float32)),  # a copy, always
