@@ -54,6 +54,36 @@ class DropInfo(gym.Wrapper):
         return self.env.reset(**kwargs)[0], {}
 
 
+# EnvBase's step_mdp for SyncGymEnv's keys: what the next root takes from "next" (the
+# observation spec's keys, then the done spec's, in spec order) and what it leaves out of the root
+_FROM_NEXT = ("observation", "step_count", "episode_reward", "done", "terminated", "truncated")
+_NOT_CARRIED = frozenset({"next", "done", "terminated", "truncated", "_reset", "reward"})
+
+
+def _merge_reset(root: dict, fresh: TensorDictBase, reset: torch.Tensor) -> dict:
+    """``root`` with the rows in ``reset`` taken from ``fresh`` where it has the key and zeroed
+    where it has not: ``TensorDict.where(~reset, other=fresh, pad=0)``, one op per entry, new
+    tensors (the old ones are the stored step's)."""
+    keep = ~reset
+    masks: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}  # per ndim: (keep, reset)
+
+    def shaped(ndim: int):
+        if ndim not in masks:
+            shape = (reset.shape[0],) + (1,) * (ndim - 1)
+            masks[ndim] = keep.reshape(shape), reset.reshape(shape)
+        return masks[ndim]
+
+    out = {}
+    for key, value in root.items():
+        if isinstance(value, TensorDictBase):  # a nested tensordict fresh never holds
+            out[key] = value.apply(lambda x: x.masked_fill(shaped(x.ndim)[1], 0))
+            continue
+        kept, zeroed = shaped(value.ndim)
+        other = fresh.get(key, None)
+        out[key] = value.masked_fill(zeroed, 0) if other is None else torch.where(kept, value, other)
+    return out
+
+
 class SyncGymEnv(EnvBase):
     """``SyncVectorEnv`` sub-envs stepped side by side as one TorchRL env of batch size
     ``[num_envs]``.
@@ -155,6 +185,51 @@ class SyncGymEnv(EnvBase):
             },
             batch_size=self.batch_size,
         )
+
+    def step_and_maybe_reset(
+        self, tensordict: TensorDictBase
+    ) -> tuple[TensorDictBase, TensorDictBase]:
+        """:meth:`EnvBase.step_and_maybe_reset <torchrl.envs.EnvBase.step_and_maybe_reset>` in
+        one pass over this env's fixed keys: the same two tensordicts, bit for bit
+        (`tests/test_vector_env.py` compares them with EnvBase's at every step).
+
+        The input gets its ``"next"``; the next root carries the input's other entries (a
+        nested tensordict as a shallow copy), then the observations, the state and the done
+        flags of ``"next"``; in the sub-envs that are done these come from a reset, and the
+        other carried entries are zeroed there (``pad=0``), as ``EnvBase`` has it. EnvBase's
+        generic path spends ~0.1 ms per step of 16 envs and ~0.3 ms more per partial reset on
+        key bookkeeping (`docs/performance.md`). Whatever this does not cover (partial steps, a
+        preset ``"next"``, another device, type checks, step-MDP hooks, a compiled step) goes
+        through ``EnvBase``'s.
+        """
+        if (
+            type(tensordict) is not TensorDict
+            or tensordict.batch_size != self.batch_size
+            or tensordict.device != self.device
+            or "next" in tensordict.keys()
+            or "_step" in tensordict.keys()
+            or self.run_type_checks
+            or self._post_step_mdp_hooks is not None
+            or self.__dict__.get("_compiled_step_and_maybe_reset") is not None
+        ):
+            return super().step_and_maybe_reset(tensordict)
+        following = self._step(tensordict)
+        tensordict.set("next", following)
+        root = {
+            key: value.copy() if isinstance(value, TensorDictBase) else value
+            for key, value in tensordict.items()
+            if key not in _NOT_CARRIED
+        }
+        for key in _FROM_NEXT:
+            root[key] = following.get(key)
+        done = following.get("done")
+        if done.any():
+            fresh = self._reset(TensorDict._new_unsafe({"_reset": done}, batch_size=self.batch_size))
+            if done.all():
+                root.update(fresh.items())
+            else:
+                root = _merge_reset(root, fresh, done.reshape(-1))
+        return tensordict, TensorDict._new_unsafe(root, batch_size=self.batch_size)
 
     def _set_seed(self, seed: int | None) -> None:
         # as GymWrapper: a full reset seeding sub-env i with seed + i
