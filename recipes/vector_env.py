@@ -80,7 +80,9 @@ def _merge_reset(root: dict, fresh: TensorDictBase, reset: torch.Tensor) -> dict
             continue
         kept, zeroed = shaped(value.ndim)
         other = fresh.get(key, None)
-        out[key] = value.masked_fill(zeroed, 0) if other is None else torch.where(kept, value, other)
+        out[key] = (
+            value.masked_fill(zeroed, 0) if other is None else torch.where(kept, value, other)
+        )
     return out
 
 
@@ -224,7 +226,9 @@ class SyncGymEnv(EnvBase):
             root[key] = following.get(key)
         done = following.get("done")
         if done.any():
-            fresh = self._reset(TensorDict._new_unsafe({"_reset": done}, batch_size=self.batch_size))
+            fresh = self._reset(
+                TensorDict._new_unsafe({"_reset": done}, batch_size=self.batch_size)
+            )
             if done.all():
                 root.update(fresh.items())
             else:
