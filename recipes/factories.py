@@ -226,7 +226,9 @@ def make_loss(loss_cfg, actor, critic, *, critic_term: bool = True):
         fused = loss_cfg.get("fused", False)
         if fused is not False:  # "auto" or true: the hand-fused pass, same terms and gradients
             try:
-                return FusedClipPPOLoss(**ppo, clip_epsilon=clip)
+                # without ESS / max_ratio / mean_ratio: the recipe logs only its DIAGNOSTICS
+                # (kl_approx, clip_fraction, entropy), and they cost ~5 % of each epoch
+                return FusedClipPPOLoss(**ppo, clip_epsilon=clip, log_importance_stats=False)
             except ValueError as err:
                 if fused is True:
                     raise

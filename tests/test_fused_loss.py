@@ -121,6 +121,27 @@ def test_fused_handles_batch_dims_entropy_and_raw_advantage():
         torch.testing.assert_close(q.grad, p.grad, rtol=1e-4, atol=1e-6)
 
 
+def test_fused_without_importance_stats_gives_the_same_losses_and_gradients():
+    actor, critic = models()
+    batch = batch_for(actor)
+    full = FusedClipPPOLoss(actor, critic, critic_coeff=0.5, loss_critic_type="l2")
+    lean = FusedClipPPOLoss(
+        copy.deepcopy(actor), copy.deepcopy(critic), critic_coeff=0.5, loss_critic_type="l2",
+        log_importance_stats=False,
+    )  # fmt: skip
+    expected, got = full(batch.clone()), lean(batch.clone())
+    left_out = {"ESS", "max_ratio", "mean_ratio"}
+    assert set(expected.keys()) - set(got.keys()) == left_out
+    assert set(full.out_keys) - set(lean.out_keys) == left_out
+    assert not left_out & set(lean.out_keys)
+    for key in got.keys():
+        assert torch.equal(got[key], expected[key]), key
+    total(expected).backward()
+    total(got).backward()
+    for p, q in zip(full.parameters(), lean.parameters(), strict=True):
+        assert torch.equal(q.grad, p.grad)
+
+
 def test_fused_without_critic_coeff_leaves_the_value_loss_out_as_clip_ppo():
     actor, critic = models()
     batch = batch_for(actor)

@@ -25,6 +25,9 @@ from torchrl_ue.scale import AnnealedNormalScale
 __all__ = ["FusedClipPPOLoss"]
 
 _ACTIVATIONS = {nn.Tanh: "tanh", FastTanh: "fast_tanh", nn.ReLU: "relu"}
+# ClipPPOLoss's statistics of the importance weights (FusedClipPPOLoss(log_importance_stats=False)
+# leaves them out)
+_IMPORTANCE_STATS = ("ESS", "max_ratio", "mean_ratio")
 # ClipPPOLoss options the fused pass does not implement (each is off when falsy)
 _UNSUPPORTED = (
     "clip_value",
@@ -213,6 +216,12 @@ class FusedClipPPOLoss(ClipPPOLoss):
       ``nn.Linear`` and one of ``nn.Tanh``, :class:`~torchrl_ue.FastTanh`, ``nn.ReLU``;
       actor and critic share no parameters.
 
+    One option of its own: ``log_importance_stats=False`` leaves out ``ESS``, ``max_ratio``
+    and ``mean_ratio`` (statistics of the importance weights computed in every call, ~0.1 ms
+    of a ~1.9 ms full-batch epoch on one CPU thread, `docs/performance.md`), for a training
+    loop that never reads them; the losses, their gradients and the other statistics are
+    unchanged. The default keeps every output of ``ClipPPOLoss``.
+
     Not supported: a learned std, ``clip_value``, ``delay_actor``, ``max_importance_ratio``,
     ``advantage_norm``, a reduction other than ``"mean"``, critic losses other than ``"l2"`` and
     ``"smooth_l1"``. A batch without an ``advantage`` entry, or with a ``shifted_valid`` mask, is
@@ -245,7 +254,9 @@ class FusedClipPPOLoss(ClipPPOLoss):
         ['ESS', 'clip_fraction', 'explained_variance', 'kl_approx']
     """
 
-    def __init__(self, actor_network, critic_network, **kwargs) -> None:
+    def __init__(
+        self, actor_network, critic_network, *, log_importance_stats: bool = True, **kwargs
+    ) -> None:
         for name in _UNSUPPORTED:
             if kwargs.get(name):
                 raise ValueError(f"FusedClipPPOLoss does not support {name}={kwargs[name]!r}.")
@@ -288,6 +299,18 @@ class FusedClipPPOLoss(ClipPPOLoss):
         self._actor_state = _buffers(*self._actor.pre, self._actor.tail)
         self._critic_state = _buffers(*self._critic.pre)
         self._cache: dict[str, tuple] = {}
+        self.log_importance_stats = bool(log_importance_stats)
+
+    @property
+    def out_keys(self):
+        keys = super().out_keys
+        if getattr(self, "log_importance_stats", True):
+            return keys
+        return [k for k in keys if k not in _IMPORTANCE_STATS]
+
+    @out_keys.setter
+    def out_keys(self, values):
+        self._out_keys = values
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         keys = self.tensor_keys
@@ -296,11 +319,12 @@ class FusedClipPPOLoss(ClipPPOLoss):
         grad = torch.is_grad_enabled()
         inputs = self._actor_inputs(tensordict)
         objective, stats, grads = self._actor_kernel(inputs, grad and self._wants_grad(self._actor))
-        # ESS over dim 0 of the batch as given, as ClipPPOLoss has it: (sum w)^2 / sum w^2
-        # with w shifted by the max (ClipPPOLoss's logsumexp form, 5x cheaper)
         log_weight = stats.pop("_log_weight").reshape(tensordict.shape)
-        w = (log_weight - log_weight.max(0).values).exp_()
-        stats["ESS"] = w.sum(0).square_().div_(w.square().sum(0)).div_(len(log_weight))
+        if self.log_importance_stats:
+            # ESS over dim 0 of the batch as given, as ClipPPOLoss has it: (sum w)^2 / sum w^2
+            # with w shifted by the max (ClipPPOLoss's logsumexp form, 5x cheaper)
+            w = (log_weight - log_weight.max(0).values).exp_()
+            stats["ESS"] = w.sum(0).square_().div_(w.square().sum(0)).div_(len(log_weight))
         parts, params = [(objective, grads)], list(self._actor.params)
         if (
             self._has_critic
@@ -449,10 +473,10 @@ class FusedClipPPOLoss(ClipPPOLoss):
             stats = {
                 "clip_fraction": (clipped != log_weight).to(loc.dtype).mean(),
                 "kl_approx": (prev_log_prob - log_prob).mean(),
-                "max_ratio": weight.max(),
-                "mean_ratio": weight.mean(),
                 "_log_weight": log_weight,
             }
+            if self.log_importance_stats:
+                stats["max_ratio"], stats["mean_ratio"] = weight.max(), weight.mean()
             if self.entropy_bonus:  # state-independent scale: a constant, no gradient
                 stats["entropy"] = entropy.mean()
                 stats["loss_entropy"] = -self.entropy_coeff * stats["entropy"]
