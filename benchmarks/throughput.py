@@ -22,7 +22,10 @@ and of the gate on the same observations. Ratios are given of the medians and pa
 median over rounds of the ratio within a round, robust to the machine's drift between rounds).
 
 frames/s counts only the training loop (not imports, not the final evaluation);
-peak memory is the largest summed resident set of the contender's process tree.
+peak memory is the largest summed resident set of the contender's process tree; steal is the
+share of the machine's CPU time the hypervisor gave to others during each run (``/proc/stat``),
+the largest over a contender's rounds: on a shared VM a round with a few per cent of steal runs
+that much slower, and two-process contenders feel it more than one-process ones.
 """
 
 from __future__ import annotations
@@ -82,6 +85,22 @@ def run_measured(cmd: list[str]) -> tuple[subprocess.CompletedProcess, int]:
     if result.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed:\n{result.stderr[-3000:]}")
     return result, peak
+
+
+def cpu_ticks() -> tuple[int, int]:
+    """``(steal, total)`` CPU ticks of the machine so far (``/proc/stat``; ``(0, 0)`` elsewhere)."""
+    try:
+        with open("/proc/stat") as f:
+            fields = [int(v) for v in f.readline().split()[1:]]
+    except (OSError, ValueError):
+        return 0, 0
+    return (fields[7] if len(fields) > 7 else 0), sum(fields[:8])
+
+
+def steal_share(before: tuple[int, int], after: tuple[int, int]) -> float:
+    """Per cent of the CPU time between two :func:`cpu_ticks` readings that was stolen."""
+    total = after[1] - before[1]
+    return 100.0 * (after[0] - before[0]) / total if total > 0 else 0.0
 
 
 PHASES: dict[str, list[dict[str, float]]] = {}  # recipe contender -> per-run phase medians
@@ -191,13 +210,21 @@ def main(argv: list[str] | None = None) -> None:
 
     fps: dict[str, list[float]] = {name: [] for name in contenders}
     peaks: dict[str, int] = dict.fromkeys(contenders, 0)
+    steal: dict[str, float] = dict.fromkeys(contenders, 0.0)
     with tempfile.TemporaryDirectory() as workdir:
         for i in range(args.repeats):  # alternate: each round runs every contender once
             for name, run in contenders.items():
+                ticks = cpu_ticks()
                 value, peak = run(Path(workdir), i)
+                stolen = steal_share(ticks, cpu_ticks())
                 fps[name].append(value)
                 peaks[name] = max(peaks[name], peak)
-                print(f"round {i + 1}/{args.repeats} {name}: {value:.0f} frames/s", file=sys.stderr)
+                steal[name] = max(steal[name], stolen)
+                print(
+                    f"round {i + 1}/{args.repeats} {name}: {value:.0f} frames/s "
+                    f"(steal {stolen:.1f} %)",
+                    file=sys.stderr,
+                )
 
     gate_cost = json.loads(
         run_measured(
@@ -214,13 +241,13 @@ def main(argv: list[str] | None = None) -> None:
     )
     med = {name: statistics.median(v) for name, v in fps.items()}
     lines = [
-        "| contender | frames/s median | min | max | peak RSS (MiB) |",
-        "|---|---:|---:|---:|---:|",
+        "| contender | frames/s median | min | max | peak RSS (MiB) | steal (max, %) |",
+        "|---|---:|---:|---:|---:|---:|",
     ]
     for name, values in fps.items():
         lines.append(
             f"| {name} | {med[name]:.0f} | {min(values):.0f} | {max(values):.0f} "
-            f"| {peaks[name] / 2**20:.0f} |"
+            f"| {peaks[name] / 2**20:.0f} | {steal[name]:.1f} |"
         )
     ours = med["recipe U=0.96"]
     pairs = [("recipe U=1.0", 0.95, "")]

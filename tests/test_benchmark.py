@@ -23,4 +23,14 @@ def test_throughput_benchmark_produces_the_table(tmp_path):
     assert "ms per 2,048-frame iteration" in proc.stdout
     report = out.read_text()
     assert report.startswith("Command: `python benchmarks/throughput.py")
-    assert "Machine:" in report and "| contender |" in report
+    assert "Machine:" in report and "| contender |" in report and "steal (max, %)" in report
+
+
+def test_steal_share_reads_proc_stat_deltas():
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from throughput import cpu_ticks, steal_share
+
+    assert steal_share((10, 1000), (30, 2000)) == 2.0
+    assert steal_share((0, 0), (0, 0)) == 0.0
+    steal, total = cpu_ticks()
+    assert 0 <= steal <= total and total > 0  # Linux: /proc/stat is there
