@@ -24,8 +24,7 @@ median over rounds of the ratio within a round, robust to the machine's drift be
 frames/s counts only the training loop (not imports, not the final evaluation);
 peak memory is the largest summed resident set of the contender's process tree; steal is the
 share of the machine's CPU time the hypervisor gave to others during each run (``/proc/stat``),
-the largest over a contender's rounds: on a shared VM a round with a few per cent of steal runs
-that much slower, and two-process contenders feel it more than one-process ones.
+the largest over a contender's rounds: a round with steal ran on less CPU than it was given.
 """
 
 from __future__ import annotations

@@ -54,12 +54,6 @@ class DropInfo(gym.Wrapper):
         return self.env.reset(**kwargs)[0], {}
 
 
-# EnvBase's step_mdp for SyncGymEnv's keys: what the next root takes from "next" (the
-# observation spec's keys, then the done spec's, in spec order) and what it leaves out of the root
-_FROM_NEXT = ("observation", "step_count", "episode_reward", "done", "terminated", "truncated")
-_NOT_CARRIED = frozenset({"next", "done", "terminated", "truncated", "_reset", "reward"})
-
-
 def _merge_reset(root: dict, fresh: TensorDictBase, reset: torch.Tensor) -> dict:
     """``root`` with the rows in ``reset`` taken from ``fresh`` where it has the key and zeroed
     where it has not: ``TensorDict.where(~reset, other=fresh, pad=0)``, one op per entry, new
@@ -148,6 +142,11 @@ class SyncGymEnv(EnvBase):
             episode_reward=self.observation_spec["episode_reward"].clone(),
             shape=(n,),
         )
+        # EnvBase's step_mdp for these specs: what the next root takes from "next" (the
+        # observation spec's keys, then the done spec's, in spec order) and what it leaves out
+        done_keys = list(self.done_spec.keys())
+        self._from_next = (*self.observation_spec.keys(), *done_keys)
+        self._not_carried = frozenset({"next", *self.reset_keys, *self.reward_keys, *done_keys})
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get("action").detach().cpu().numpy()
@@ -220,9 +219,9 @@ class SyncGymEnv(EnvBase):
         root = {
             key: value.copy() if isinstance(value, TensorDictBase) else value
             for key, value in tensordict.items()
-            if key not in _NOT_CARRIED
+            if key not in self._not_carried
         }
-        for key in _FROM_NEXT:
+        for key in self._from_next:
             root[key] = following.get(key)
         done = following.get("done")
         if done.any():

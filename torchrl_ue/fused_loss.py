@@ -261,6 +261,7 @@ class FusedClipPPOLoss(ClipPPOLoss):
             if kwargs.get(name):
                 raise ValueError(f"FusedClipPPOLoss does not support {name}={kwargs[name]!r}.")
         kwargs["functional"] = False  # the fused pass reads the modules' own parameters
+        self.log_importance_stats = bool(log_importance_stats)  # read by out_keys
         super().__init__(actor_network, critic_network, **kwargs)
         if self.critic_network is None:
             raise ValueError("FusedClipPPOLoss needs a critic_network.")
@@ -299,12 +300,11 @@ class FusedClipPPOLoss(ClipPPOLoss):
         self._actor_state = _buffers(*self._actor.pre, self._actor.tail)
         self._critic_state = _buffers(*self._critic.pre)
         self._cache: dict[str, tuple] = {}
-        self.log_importance_stats = bool(log_importance_stats)
 
     @property
     def out_keys(self):
         keys = super().out_keys
-        if getattr(self, "log_importance_stats", True):
+        if self.log_importance_stats:
             return keys
         return [k for k in keys if k not in _IMPORTANCE_STATS]
 

@@ -11,6 +11,7 @@ from tensordict.nn import ProbabilisticTensorDictModule, TensorDictModule, Tenso
 from torch import distributions as D
 from torch import nn
 from torch.nn import functional as F
+from torch.nn.modules import module as _nn_module  # the global forward hooks' registry
 from torchrl.envs.utils import ExplorationType, exploration_type, set_exploration_type
 from torchrl.modules import MLP, IndependentNormal
 
@@ -128,9 +129,7 @@ def _run_chain(chain: tuple[list[nn.Module], list[nn.Module]], x: torch.Tensor):
 
 
 def _global_hooks() -> bool:
-    from torch.nn.modules import module as _module
-
-    return bool(_module._global_forward_hooks or _module._global_forward_pre_hooks)
+    return bool(_nn_module._global_forward_hooks or _nn_module._global_forward_pre_hooks)
 
 
 class UncertaintyGate(TensorDictModuleBase):
