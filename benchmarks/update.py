@@ -6,6 +6,7 @@ split into its parts, against a plain-PyTorch floor of the same arithmetic.
     python benchmarks/update.py --versus tanh_torch     # FastTanh against nn.Tanh
     python benchmarks/update.py --threads 2 --fused     # FusedClipPPOLoss against ClipPPOLoss
     python benchmarks/update.py --threads 2 --fused --critic-process
+    python benchmarks/update.py --fused --autograd      # forward_backward against backward()
 
 Variants, alternated update by update, on the same synthetic batch (the cost of the
 arithmetic does not depend on the values) and the recipe's own models:
@@ -14,7 +15,8 @@ arithmetic does not depend on the values) and the recipe's own models:
   finiteness guard, backward, grad clip per network, Adam, the per-epoch logging reads);
 - ``recipe, compiled loss``: the same with ``torch.compile(loss_module)`` (``--compile``);
 - ``recipe, fused loss``: the same epoch body with ``FusedClipPPOLoss`` (``--fused``; the
-  recipe's default, ``loss.fused=auto``), on copies of the same models;
+  recipe's default, ``loss.fused=auto``), on copies of the same models, its gradients from
+  ``forward_backward``; with ``--autograd`` also through ``forward`` and ``backward()``;
 - ``plain torch``: the same networks, loss and optimiser written as bare tensor code
   (no TensorDict, no distribution object): the floor any library pays;
 - ``recipe, fused loss, critic process`` (``--critic-process``): the recipe's default update,
@@ -22,7 +24,7 @@ arithmetic does not depend on the values) and the recipe's own models:
   :class:`critic_process.CriticProcess` at one (whatever ``--threads`` says).
 
 Prints ms per update (median, min, max) and, for the recipe, the split of an epoch into
-forward / backward / clip / step / logging reads.
+loss and gradients / clip / step / logging reads.
 """
 
 from __future__ import annotations
@@ -40,7 +42,9 @@ from tensordict import TensorDict
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "recipes"))
 
+from epochs import clip_grad_norm_, loss_and_gradients, loss_sum  # noqa: E402
 from factories import make_actor, make_critic, make_env, make_loss, make_obs_norm  # noqa: E402
+from guards import require_finite  # noqa: E402
 
 BATCH = 2048
 
@@ -84,34 +88,35 @@ def build(seed: int = 0, activation: str = "tanh", fused: bool = False):
     return cfg, actor, critic, loss, batch
 
 
-def recipe_update(cfg, actor, critic, loss_module, batch, optim, timings=None):
-    """The epoch body of recipes/ppo_ue.py, optionally timing its parts."""
+def recipe_update(cfg, actor, critic, loss_module, batch, optim, timings=None, autograd=False):
+    """The epoch body of recipes/ppo_ue.py, optionally timing its parts; ``autograd``: the
+    loss's forward then ``backward()`` even where it has ``forward_backward``."""
     clip_groups = [list(actor.parameters()), list(critic.parameters())]
     keys = [k for k in ("loss_objective", "loss_critic", "kl_approx", "clip_fraction", "entropy")]
     clock = time.perf_counter
     for _ in range(cfg.optim.epochs):
         t0 = clock()
-        terms = loss_module(batch)
-        total = sum(v for k, v in terms.items() if k.startswith("loss_"))
-        if not torch.isfinite(total.detach()).all():
-            raise RuntimeError("non-finite loss")
-        t1 = clock()
         optim.zero_grad()
-        total.backward()
-        t2 = clock()
+        if autograd:
+            terms = loss_module(batch)
+            loss_sum(terms).backward()
+        else:
+            terms = loss_and_gradients(loss_module, batch)
+        require_finite(0, "loss", loss_sum(terms).detach())
+        t1 = clock()
         for params in clip_groups:
-            torch.nn.utils.clip_grad_norm_(params, cfg.optim.max_grad_norm)
-        t3 = clock()
+            clip_grad_norm_(params, cfg.optim.max_grad_norm)
+        t2 = clock()
         optim.step()
-        t4 = clock()
+        t3 = clock()
         for key in keys:
             if key in terms.keys():
                 terms[key].detach().mean().item()
-        t5 = clock()
+        t4 = clock()
         if timings is not None:
             for name, dt in zip(
-                ("forward", "backward", "clip", "step", "logging reads"),
-                (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4),
+                ("loss and gradients", "clip", "step", "logging reads"),
+                (t1 - t0, t2 - t1, t3 - t2, t4 - t3),
             ):
                 timings[name] = timings.get(name, 0.0) + dt
 
@@ -151,6 +156,11 @@ def main() -> None:
     parser.add_argument("--versus", default=None, help="a second activation, alternated")
     parser.add_argument("--fused", action="store_true", help="also time FusedClipPPOLoss")
     parser.add_argument(
+        "--autograd",
+        action="store_true",
+        help="with --fused: also the fused loss's forward then backward() (not forward_backward)",
+    )
+    parser.add_argument(
         "--critic-process",
         action="store_true",
         help="also time the recipe's default: the critic's epochs in a second process",
@@ -187,6 +197,10 @@ def main() -> None:
         variants[f"recipe ({args.activation}), fused loss"] = lambda: recipe_update(
             cfg3, actor3, critic3, loss3, batch3, optim3
         )
+        if args.autograd:
+            variants[f"recipe ({args.activation}), fused loss through autograd"] = lambda: (
+                recipe_update(cfg3, actor3, critic3, loss3, batch3, optim3, autograd=True)
+            )
     critic_process = None
     if args.critic_process:
         from critic_process import CriticProcess

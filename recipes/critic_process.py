@@ -29,7 +29,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict
 
-from epochs import minibatches
+from epochs import clip_grad_norm_, minibatches
 from torchrl_ue.activations import set_tanh_kernel, tanh_kernel
 
 CRITIC_LOSSES = ("clip_ppo",)
@@ -73,6 +73,18 @@ def _build(config: dict, fused: bool):
     return loss, critic
 
 
+def _critic_loss_and_gradients(loss_module, batch) -> torch.Tensor:
+    """``loss_critic(batch)[0].mean()``, detached, its gradients in the critic's ``.grad``
+    (:meth:`~torchrl_ue.FusedClipPPOLoss.critic_forward_backward` without autograd's graph
+    where the loss has it)."""
+    fused = getattr(loss_module, "critic_forward_backward", None)
+    if fused is not None:
+        return fused(batch)
+    loss = loss_module.loss_critic(batch)[0].mean()
+    loss.backward()
+    return loss.detach()
+
+
 def critic_epochs(loss_module, critic, optim, batch, orders, minibatch_size, max_grad_norm):
     """The critic's share of the recipe's epochs: ``loss_critic`` (mean-reduced, as
     ``ClipPPOLoss.forward`` has it), backward, clip, Adam step, per minibatch of each epoch's
@@ -82,13 +94,11 @@ def critic_epochs(loss_module, critic, optim, batch, orders, minibatch_size, max
     values: list[float] = []
     for order in orders:
         for mb in minibatches(batch, minibatch_size, order):
-            loss = loss_module.loss_critic(mb)[0].mean()
-            values.append(loss.item())
+            optim.zero_grad()
+            values.append(_critic_loss_and_gradients(loss_module, mb).item())
             if not np.isfinite(values[-1]):
                 return values
-            optim.zero_grad()
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(params, max_grad_norm)
+            clip_grad_norm_(params, max_grad_norm)
             optim.step()
     return values
 

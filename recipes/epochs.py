@@ -1,8 +1,10 @@
-"""The epochs of an update: the order of the samples in each, and its minibatches."""
+"""The epochs of an update: the order of the samples in each, its minibatches, and the
+gradients of each minibatch's loss."""
 
 from __future__ import annotations
 
 import torch
+from tensordict import TensorDictBase
 
 
 def epoch_orders(size: int, epochs: int, minibatch_size: int) -> list[torch.Tensor | None]:
@@ -25,3 +27,35 @@ def minibatches(flat, size: int, order: torch.Tensor | None = None):
         return
     for idx in order.split(size):
         yield flat[idx]
+
+
+def loss_and_gradients(loss_module, batch) -> TensorDictBase:
+    """``loss_module``'s terms on ``batch``, detached, with the gradients of the sum of its
+    ``loss_*`` terms added to the parameters' ``.grad``: in one pass without autograd's graph
+    where the loss offers it (:meth:`~torchrl_ue.FusedClipPPOLoss.forward_backward`, the same
+    gradients bit for bit), else ``forward`` then ``backward()``."""
+    fused = getattr(loss_module, "forward_backward", None)
+    if fused is not None:
+        return fused(batch)
+    terms = loss_module(batch)
+    loss_sum(terms).backward()
+    return terms.detach()
+
+
+def loss_sum(terms: TensorDictBase) -> torch.Tensor:
+    """The sum of the ``loss_*`` terms, in their order (no ``0 +`` node in a graph)."""
+    losses = [v for k, v in terms.items() if k.startswith("loss_")]
+    return sum(losses[1:], losses[0])
+
+
+def clip_grad_norm_(params: list[torch.Tensor], max_norm: float) -> None:
+    """``torch.nn.utils.clip_grad_norm_(params, max_norm)`` (the 2-norm, foreach) in its own
+    ops, so the same gradients bit for bit, without its grouping of the tensors by device and
+    dtype (~25 of its ~50 us per call on one CPU thread; it runs once per epoch and network).
+    Parameters without a gradient, or of several devices or dtypes, go to torch's."""
+    grads = [p.grad for p in params]
+    if not grads or any(g is None for g in grads) or len({(g.device, g.dtype) for g in grads}) > 1:
+        torch.nn.utils.clip_grad_norm_(params, max_norm)
+        return
+    total = torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads, 2.0)), 2.0)
+    torch._foreach_mul_(grads, torch.clamp(max_norm / (total + 1e-6), max=1.0))

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import torch
 
 
@@ -11,6 +13,8 @@ class NonFiniteError(RuntimeError):
 
 def require_finite(iteration: int, name: str, value: torch.Tensor) -> None:
     """Raises :class:`NonFiniteError` naming the iteration and the quantity."""
+    if value.numel() == 1 and math.isfinite(value.item()):  # a loss, per epoch: no tensor ops
+        return
     finite = torch.isfinite(value)
     if not bool(finite.all()):
         bad = int((~finite).sum())

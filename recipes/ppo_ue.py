@@ -37,7 +37,13 @@ sys.path.insert(0, RECIPES)
 os.environ["PYTHONPATH"] = os.pathsep.join(filter(None, [RECIPES, os.environ.get("PYTHONPATH")]))
 from config_checks import ConfigError, validate  # noqa: E402
 from critic_process import CriticProcess, CriticProcessError, wanted  # noqa: E402
-from epochs import epoch_orders, minibatches  # noqa: E402
+from epochs import (  # noqa: E402
+    clip_grad_norm_,
+    epoch_orders,
+    loss_and_gradients,
+    loss_sum,
+    minibatches,
+)
 from evaluation import Evaluator  # noqa: E402
 from factories import (  # noqa: E402
     make_collector,
@@ -309,18 +315,14 @@ def train(cfg: DictConfig, run_dir: Path) -> None:
             steps = 0
             for order in orders:
                 for batch in minibatches(flat, minibatch_size, order):
-                    terms = loss_module(batch)
-                    losses = [v for k, v in terms.items() if k.startswith("loss_")]
-                    total_loss = sum(losses[1:], losses[0])  # no `0 +` node in the graph
-                    require_finite(iteration, "loss", total_loss.detach())
                     optim.zero_grad()
-                    total_loss.backward()
+                    terms = loss_and_gradients(loss_module, batch)  # gradients in .grad
+                    require_finite(iteration, "loss", loss_sum(terms))  # before the step
                     for params in clip_groups:
-                        torch.nn.utils.clip_grad_norm_(params, max_grad_norm)
+                        clip_grad_norm_(params, max_grad_norm)
                     optim.step()
                     for key, value in terms.items():
                         if key.startswith("loss_") or key in DIAGNOSTICS:
-                            value = value.detach()
                             logged.setdefault(key, []).append(value.mean() if value.ndim else value)
                     steps += 1
             # summed in step order, as floats: the same sums as reading each step's value

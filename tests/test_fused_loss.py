@@ -280,3 +280,85 @@ def test_fused_fast_tanh_under_either_kernel(kernel):
             torch.testing.assert_close(q.grad, p.grad, rtol=1e-4, atol=1e-6)
     finally:
         activations._kernel = before
+
+
+def twins(shape=(64,), **kwargs):
+    """A batch and two FusedClipPPOLoss over deep copies of the same models (one for forward
+    + backward(), one for forward_backward)."""
+    actor, critic = models()
+    batch = batch_for(actor, shape=shape)  # moves the actor: copied after
+    options = {"critic_coeff": 0.5, "loss_critic_type": "l2", "normalize_advantage": True}
+    options.update(kwargs)
+    a2, c2 = copy.deepcopy((actor, critic))
+    return batch, FusedClipPPOLoss(actor, critic, **options), FusedClipPPOLoss(a2, c2, **options)
+
+
+@pytest.mark.parametrize(
+    "shape, kwargs",
+    [
+        ((64,), {}),
+        ((4, 16), {"entropy_bonus": True, "entropy_coeff": 0.01, "normalize_advantage": False}),
+        ((64,), {"critic_coeff": 0.0}),  # no value loss: the critic gets no gradient
+        ((64,), {"loss_critic_type": "smooth_l1", "log_importance_stats": False}),
+    ],
+)
+def test_forward_backward_is_forward_then_backward_bit_for_bit(shape, kwargs):
+    batch, by_autograd, fused = twins(shape, **kwargs)
+    for _ in range(2):  # the second call adds to the gradients of the first
+        expected = by_autograd(batch.clone())
+        total(expected).backward()
+        got = fused.forward_backward(batch.clone())
+        assert list(got.keys()) == list(expected.keys())
+        for key in expected.keys():
+            assert not got[key].requires_grad, key
+            assert torch.equal(got[key], expected[key].detach()), key
+        for (name, p), q in zip(by_autograd.named_parameters(), fused.parameters(), strict=True):
+            if p.grad is None:
+                assert q.grad is None and kwargs.get("critic_coeff") == 0.0, name
+            else:
+                assert torch.equal(q.grad, p.grad), name
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in fused.parameters())
+
+
+def test_forward_backward_leaves_frozen_parameters_and_falls_back_without_advantage():
+    batch, by_autograd, fused = twins()
+    for module in (by_autograd, fused):
+        module.critic_network.requires_grad_(False)
+    total(by_autograd(batch.clone())).backward()
+    fused.forward_backward(batch.clone())
+    for p, q in zip(by_autograd.parameters(), fused.parameters(), strict=True):
+        assert (p.grad is None) == (q.grad is None) and (
+            p.grad is None or torch.equal(p.grad, q.grad)
+        )
+    assert all(q.grad is None for q in fused.critic_network.parameters())
+    # forward too: the actor's objective keeps its gradient beside a frozen critic
+    assert all(p.grad is not None for p in by_autograd.actor_network.parameters())
+    # no advantage entry: ClipPPOLoss computes it (with its GAE); forward_backward through autograd
+    batch, by_autograd, fused = twins()
+    batch = batch.exclude("advantage")
+    batch["next"] = batch.select("observation").clone()
+    batch["next", "reward"] = torch.ones(64, 1)
+    batch["next", "done"] = batch["next", "terminated"] = torch.zeros(64, 1, dtype=torch.bool)
+    from torchrl.objectives.value import GAE
+
+    for module in (by_autograd, fused):
+        module.make_value_estimator(GAE(gamma=0.9, lmbda=0.9, value_network=module.critic_network))
+    total(by_autograd(batch.clone())).backward()
+    got = fused.forward_backward(batch.clone())
+    assert not got["loss_objective"].requires_grad
+    for p, q in zip(by_autograd.parameters(), fused.parameters(), strict=True):
+        torch.testing.assert_close(q.grad, p.grad)
+
+
+@pytest.mark.parametrize("critic_type", ["l2", "smooth_l1"])
+def test_critic_forward_backward_is_mean_loss_critic_then_backward(critic_type):
+    batch, by_autograd, fused = twins((4, 16), loss_critic_type=critic_type)
+    expected = by_autograd.loss_critic(batch.clone())[0].mean()
+    expected.backward()
+    got = fused.critic_forward_backward(batch.clone())
+    assert not got.requires_grad and torch.equal(got, expected.detach())
+    for (name, p), q in zip(by_autograd.named_parameters(), fused.parameters(), strict=True):
+        if name.startswith("critic"):
+            assert p.grad.abs().sum() > 0 and torch.equal(q.grad, p.grad), name
+        else:
+            assert p.grad is None and q.grad is None, name

@@ -97,6 +97,23 @@ def _buffers(*modules: nn.Module) -> list[torch.Tensor]:
     return list({id(b): b for m in modules for b in m.buffers()}.values())
 
 
+def _loss_sum(terms: TensorDictBase) -> torch.Tensor:
+    losses = [v for k, v in terms.items() if k.startswith("loss_")]
+    return sum(losses[1:], losses[0])
+
+
+def _accumulate(params: Sequence[torch.Tensor], grads: Sequence[torch.Tensor]) -> None:
+    """What autograd's accumulation does with a fresh gradient: taken as ``.grad`` where
+    there is none, added in place otherwise."""
+    for p, g in zip(params, grads, strict=True):
+        if not p.requires_grad:
+            continue
+        if p.grad is None:
+            p.grad = g
+        else:
+            p.grad.add_(g)
+
+
 # ----------------------------------------------------------------------------- the kernels
 def _mlp_forward(x: torch.Tensor, params: Sequence[torch.Tensor], activation: str):
     """Hidden activations and output of the MLP; each hidden layer is one GEMM and one
@@ -313,10 +330,69 @@ class FusedClipPPOLoss(ClipPPOLoss):
         self._out_keys = values
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        keys = self.tensor_keys
-        if tensordict.get(keys.advantage, None) is None or "shifted_valid" in tensordict.keys():
+        if self._falls_back(tensordict):
             return super().forward(tensordict)
-        grad = torch.is_grad_enabled()
+        out, parts = self._terms(tensordict, torch.is_grad_enabled())
+        # the losses with gradients carry them into autograd (a frozen network's loss is a value)
+        live = [(key, loss, grads, params) for key, loss, grads, params in parts if grads]
+        if live:
+            losses = _FusedGradients.apply(
+                tuple((loss, grads) for _, loss, grads, _ in live),
+                *(p for *_, params in live for p in params),
+            )
+            out.update(zip((key for key, *_ in live), losses, strict=True))
+        return TensorDict(out, batch_size=[])
+
+    def forward_backward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """``forward`` and the backward pass of the sum of its ``loss_*`` terms in one call,
+        without autograd's graph: returns forward's terms, detached, and adds the sum's
+        gradients to the parameters' ``.grad`` (setting it where it is ``None``), the same
+        gradients, bit for bit, as ``sum(loss terms).backward()`` after ``forward``.
+
+        For a training loop's epochs: autograd's bookkeeping around the hand-written backward
+        pass (the graph node, ``backward()``, the accumulation) costs ~0.25 ms of a ~1.6 ms
+        full-batch epoch on one CPU thread (`docs/performance.md`). Parameters that do not
+        require grad get none; a batch that :meth:`forward` hands to ``ClipPPOLoss`` goes
+        through autograd.
+        """
+        if self._falls_back(tensordict):
+            out = self(tensordict)
+            _loss_sum(out).backward()
+            return out.detach()
+        out, parts = self._terms(tensordict, True)
+        for _, _, grads, params in parts:
+            if grads:
+                _accumulate(params, grads)
+        return TensorDict(out, batch_size=[])
+
+    def critic_forward_backward(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """``loss_critic(tensordict)[0].mean()`` (``critic_coeff`` times the value loss, as
+        :meth:`forward`'s ``loss_critic``) and its backward pass in one call, without
+        autograd's graph: returns the loss, detached, and adds its gradients to the critic's
+        ``.grad`` (bit for bit those of ``.backward()``). For a loop that trains the critic
+        on its own (the recipe's critic process)."""
+        if tensordict.get(self.tensor_keys.value_target, None) is None:
+            loss = self.loss_critic(tensordict)[0].mean()
+            loss.backward()
+            return loss.detach()
+        inputs = self._critic_inputs(tensordict)
+        loss, residual, grads = self._critic_kernel(inputs, self._wants_grad(self._critic))
+        if grads is not None:
+            _accumulate(self._critic.params, grads)
+        # the value as loss_critic's mean has it: critic_coeff applied before the mean
+        return self._value_loss(residual).mul_(self._critic_coeff()).mean()
+
+    def _falls_back(self, tensordict: TensorDictBase) -> bool:
+        """Whether the batch goes to ``ClipPPOLoss.forward`` (no advantage, a ``shifted_valid``
+        mask)."""
+        return (
+            tensordict.get(self.tensor_keys.advantage, None) is None
+            or "shifted_valid" in tensordict.keys()
+        )
+
+    def _terms(self, tensordict: TensorDictBase, grad: bool):
+        """forward's outputs (the losses not yet attached to autograd) and, per loss, ``(key,
+        loss, gradients or None, parameters)``: the actor's objective, then the critic's loss."""
         inputs = self._actor_inputs(tensordict)
         objective, stats, grads = self._actor_kernel(inputs, grad and self._wants_grad(self._actor))
         log_weight = stats.pop("_log_weight").reshape(tensordict.shape)
@@ -325,7 +401,8 @@ class FusedClipPPOLoss(ClipPPOLoss):
             # with w shifted by the max (ClipPPOLoss's logsumexp form, 5x cheaper)
             w = (log_weight - log_weight.max(0).values).exp_()
             stats["ESS"] = w.sum(0).square_().div_(w.square().sum(0)).div_(len(log_weight))
-        parts, params = [(objective, grads)], list(self._actor.params)
+        parts = [("loss_objective", objective, grads, self._actor.params)]
+        out = {"loss_objective": objective, **stats}
         if (
             self._has_critic
         ):  # critic_coeff 0 or None: the value loss is left out, as in ClipPPOLoss
@@ -333,14 +410,10 @@ class FusedClipPPOLoss(ClipPPOLoss):
                 tensordict, grad and self._wants_grad(self._critic)
             )
             if explained is not None:
-                stats["explained_variance"] = explained
-            parts.append((critic_loss, critic_grads))
-            params += self._critic.params
-        losses = self._attach(parts, params)
-        out = {"loss_objective": losses[0], **stats}
-        if self._has_critic:
-            out["loss_critic"] = losses[1]
-        return TensorDict(out, batch_size=[])
+                out["explained_variance"] = explained
+            parts.append(("loss_critic", critic_loss, critic_grads, self._critic.params))
+            out["loss_critic"] = critic_loss
+        return out, parts
 
     def loss_critic(self, tensordict: TensorDictBase) -> tuple:
         """The critic loss alone, as ``ClipPPOLoss.loss_critic`` returns it: ``(critic_coeff *
@@ -359,13 +432,6 @@ class FusedClipPPOLoss(ClipPPOLoss):
     @staticmethod
     def _wants_grad(net: _MLP) -> bool:
         return any(p.requires_grad for p in net.params)
-
-    @staticmethod
-    def _attach(parts: list, params: list) -> tuple:
-        """The losses, carrying their precomputed gradients into autograd where there are any."""
-        if any(grads is None for _, grads in parts):
-            return tuple(loss for loss, _ in parts)
-        return _FusedGradients.apply(tuple(parts), *params)
 
     def _critic_loss(self, tensordict: TensorDictBase, grad: bool):
         """(critic_coeff * loss, explained variance or None, gradients or None)."""
