@@ -42,7 +42,7 @@ from tensordict import TensorDict
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "recipes"))
 
-from epochs import clip_grad_norm_, loss_and_gradients, loss_sum  # noqa: E402
+from epochs import adam_step, clip_grad_norm_, loss_and_gradients, loss_sum  # noqa: E402
 from factories import make_actor, make_critic, make_env, make_loss, make_obs_norm  # noqa: E402
 from guards import require_finite  # noqa: E402
 
@@ -107,7 +107,7 @@ def recipe_update(cfg, actor, critic, loss_module, batch, optim, timings=None, a
         for params in clip_groups:
             clip_grad_norm_(params, cfg.optim.max_grad_norm)
         t2 = clock()
-        optim.step()
+        adam_step(optim)
         t3 = clock()
         for key in keys:
             if key in terms.keys():

@@ -29,7 +29,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict
 
-from epochs import clip_grad_norm_, minibatches
+from epochs import adam_step, clip_grad_norm_, minibatches
 from torchrl_ue.activations import set_tanh_kernel, tanh_kernel
 
 CRITIC_LOSSES = ("clip_ppo",)
@@ -99,7 +99,7 @@ def critic_epochs(loss_module, critic, optim, batch, orders, minibatch_size, max
             if not np.isfinite(values[-1]):
                 return values
             clip_grad_norm_(params, max_grad_norm)
-            optim.step()
+            adam_step(optim)
     return values
 
 

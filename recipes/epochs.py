@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import torch
 from tensordict import TensorDictBase
+from torch.optim import optimizer as _optimizer
+from torch.optim.adam import adam
 
 
 def epoch_orders(size: int, epochs: int, minibatch_size: int) -> list[torch.Tensor | None]:
@@ -59,3 +61,58 @@ def clip_grad_norm_(params: list[torch.Tensor], max_norm: float) -> None:
         return
     total = torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads, 2.0)), 2.0)
     torch._foreach_mul_(grads, torch.clamp(max_norm / (total + 1e-6), max=1.0))
+
+
+def adam_step(optim: torch.optim.Optimizer) -> None:
+    """``optim.step()``; for a fused ``torch.optim.Adam`` of one parameter group whose
+    parameters all have a gradient and a state, one call of ``torch.optim.adam.adam`` (the
+    functional API ``Adam.step`` calls) on the optimizer's own state and hyperparameters: the
+    same update bit for bit, without ``step()``'s per-call bookkeeping (~70 of its ~150 us per
+    epoch inside the recipe's loop, `docs/performance.md`). Anything else (a first step, step
+    hooks, a parameter without gradient, another optimizer) goes through ``optim.step()``."""
+    if (
+        type(optim) is not torch.optim.Adam
+        or len(optim.param_groups) != 1
+        or optim._optimizer_step_pre_hooks
+        or optim._optimizer_step_post_hooks
+        or _optimizer._global_optimizer_pre_hooks
+        or _optimizer._global_optimizer_post_hooks
+    ):
+        optim.step()
+        return
+    group = optim.param_groups[0]
+    params, state = group["params"], optim.state
+    if (
+        not group["fused"]
+        or group["capturable"]
+        or group["differentiable"]
+        or any(p.grad is None or p not in state or p.is_complex() for p in params)
+    ):
+        optim.step()
+        return
+    states = [state[p] for p in params]
+    beta1, beta2 = group["betas"]
+    with torch.no_grad():
+        adam(
+            list(params),
+            [p.grad for p in params],
+            [s["exp_avg"] for s in states],
+            [s["exp_avg_sq"] for s in states],
+            [s["max_exp_avg_sq"] for s in states] if group["amsgrad"] else [],
+            [s["step"] for s in states],
+            amsgrad=group["amsgrad"],
+            has_complex=False,
+            beta1=beta1,
+            beta2=beta2,
+            lr=group["lr"],
+            weight_decay=group["weight_decay"],
+            eps=group["eps"],
+            maximize=group["maximize"],
+            foreach=group["foreach"],
+            capturable=False,
+            differentiable=False,
+            fused=True,
+            grad_scale=getattr(optim, "grad_scale", None),
+            found_inf=getattr(optim, "found_inf", None),
+            decoupled_weight_decay=group["decoupled_weight_decay"],
+        )

@@ -38,6 +38,7 @@ os.environ["PYTHONPATH"] = os.pathsep.join(filter(None, [RECIPES, os.environ.get
 from config_checks import ConfigError, validate  # noqa: E402
 from critic_process import CriticProcess, CriticProcessError, wanted  # noqa: E402
 from epochs import (  # noqa: E402
+    adam_step,
     clip_grad_norm_,
     epoch_orders,
     loss_and_gradients,
@@ -320,7 +321,7 @@ def train(cfg: DictConfig, run_dir: Path) -> None:
                     require_finite(iteration, "loss", loss_sum(terms))  # before the step
                     for params in clip_groups:
                         clip_grad_norm_(params, max_grad_norm)
-                    optim.step()
+                    adam_step(optim)  # optim.step(), lighter
                     for key, value in terms.items():
                         if key.startswith("loss_") or key in DIAGNOSTICS:
                             logged.setdefault(key, []).append(value.mean() if value.ndim else value)

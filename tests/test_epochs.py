@@ -16,7 +16,7 @@ from torchrl_ue import FusedClipPPOLoss
 
 sys.path.insert(0, str(ROOT / "recipes"))
 
-from epochs import clip_grad_norm_, loss_and_gradients  # noqa: E402
+from epochs import adam_step, clip_grad_norm_, loss_and_gradients  # noqa: E402
 
 
 def _net_with_grads(scale: float, seed: int = 0) -> nn.Module:
@@ -72,3 +72,54 @@ def test_loss_and_gradients_is_forward_then_backward(fused):
         assert torch.equal(got[key], expected[key].detach()), key
     for p, q in zip(expected_module.parameters(), got_module.parameters(), strict=True):
         assert p.grad is not None and torch.equal(q.grad, p.grad)
+
+
+@pytest.mark.parametrize(
+    "options",
+    [
+        {"fused": True},
+        {"fused": True, "weight_decay": 0.1, "amsgrad": True, "maximize": True},
+        {"fused": True, "weight_decay": 0.1, "decoupled_weight_decay": True},
+        {"foreach": True},  # not fused: Adam.step itself
+    ],
+)
+def test_adam_step_is_optimizer_step_bit_for_bit(options):
+    ours, theirs = _net_with_grads(1.0), _net_with_grads(1.0)
+    optims = [
+        torch.optim.Adam(m.parameters(), lr=1e-2, eps=1e-5, **options) for m in (ours, theirs)
+    ]
+    fallbacks = []  # adam_step's calls of step(): the first (no state yet), or all if not fused
+    optims[0].step = lambda: (fallbacks.append(1), torch.optim.Adam.step(optims[0]))
+    x = torch.randn(50, 7, generator=torch.Generator().manual_seed(3))
+    for i in range(5):
+        for module, optim, step in zip((ours, theirs), optims, (adam_step, torch.optim.Adam.step)):
+            optim.zero_grad()
+            module(x).square().sum().backward()
+            if i == 3:  # the learning rate as a schedule changes it
+                optim.param_groups[0]["lr"] = 3e-3
+            step(optim)  # the first one initialises the state through Adam.step
+    for p, q in zip(ours.parameters(), theirs.parameters(), strict=True):
+        assert torch.equal(p, q)
+    for (k, a), (_, b) in zip(
+        optims[0].state_dict()["state"].items(), optims[1].state_dict()["state"].items()
+    ):
+        assert all(torch.equal(a[n], b[n]) for n in a), k
+    assert float(optims[0].state_dict()["state"][0]["step"]) == 5
+    assert len(fallbacks) == (1 if options.get("fused") else 5)
+
+
+def test_adam_step_goes_through_step_for_hooks_and_missing_gradients():
+    net = _net_with_grads(1.0)
+    optim = torch.optim.Adam(net.parameters(), lr=1e-2, fused=True)
+    optim.step()  # the state exists now
+    calls = []
+    handle = optim.register_step_post_hook(lambda *_: calls.append(1))
+    adam_step(optim)
+    assert calls == [1]
+    handle.remove()
+    first = next(net.parameters())
+    first.grad = None  # Adam.step skips it; the functional call would need every gradient
+    before = first.detach().clone()
+    adam_step(optim)
+    assert torch.equal(first, before)
+    assert float(optim.state[first]["step"]) == 2  # stepped twice (the first two calls)

@@ -24,6 +24,22 @@ LONG = ("collector.total_frames=4096", "checkpoint.interval=256", "eval.interval
 TIME_COLUMNS = {"fps", "wall_time", "time_collect", "time_update", "time_sync"}
 
 
+def _wait_for_a_random_moment(proc, metrics, rng) -> None:
+    """Returns during start-up (a random 0.5-2.5 s in) or a random fraction of an iteration
+    after a random one of the run's 16 iterations was logged: moments of the run's own
+    progress, not of the machine's speed."""
+    target = rng.randrange(16)
+    if target == 0:
+        time.sleep(rng.uniform(0.5, 2.5))
+        return
+    while proc.poll() is None:
+        logged = metrics.read_text().count("\n") - 1 if metrics.exists() else 0
+        if logged >= target:
+            break
+        time.sleep(0.01)
+    time.sleep(rng.uniform(0.0, 0.2))
+
+
 def test_sigkill_at_random_moments_then_resume(tmp_path):
     rng = random.Random(1234)
     interrupted = 0
@@ -35,7 +51,7 @@ def test_sigkill_at_random_moments_then_resume(tmp_path):
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
         )
-        time.sleep(rng.uniform(2.5, 6.0))  # ~3 s start-up, ~4 s of loop
+        _wait_for_a_random_moment(proc, run_dir / "metrics.csv", rng)
         interrupted += proc.poll() is None
         proc.kill()  # SIGKILL: no handler, no cleanup
         proc.wait()
@@ -123,16 +139,18 @@ def test_nan_loss_stops_the_run(recipe_module, tmp_path, monkeypatch):  # noqa: 
     def poisoned(*args, **kwargs):
         loss = make_loss(*args, **kwargs)
         calls = {"n": 0}
-        forward = loss.forward
+        # what the recipe's epochs call (recipes/epochs.loss_and_gradients)
+        name = "forward_backward" if hasattr(loss, "forward_backward") else "forward"
+        original = getattr(loss, name)
 
         def nan_after(td):
             calls["n"] += 1
-            out = forward(td)
+            out = original(td)
             if calls["n"] > 5:  # smoke: 2 epochs x 2 minibatches per iteration -> iteration 2
                 out.set("loss_objective", out["loss_objective"] * float("nan"))
             return out
 
-        loss.forward = nan_after
+        setattr(loss, name, nan_after)
         return loss
 
     monkeypatch.setattr(recipe_module, "make_loss", poisoned)
