@@ -42,7 +42,13 @@ from tensordict import TensorDict
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "recipes"))
 
-from epochs import adam_step, clip_grad_norm_, loss_and_gradients, loss_sum  # noqa: E402
+from epochs import (  # noqa: E402
+    adam_step,
+    clip_grad_norm_,
+    loss_and_gradients,
+    loss_sum,
+    zero_grad,
+)
 from factories import make_actor, make_critic, make_env, make_loss, make_obs_norm  # noqa: E402
 from guards import require_finite  # noqa: E402
 
@@ -96,7 +102,7 @@ def recipe_update(cfg, actor, critic, loss_module, batch, optim, timings=None, a
     clock = time.perf_counter
     for _ in range(cfg.optim.epochs):
         t0 = clock()
-        optim.zero_grad()
+        zero_grad(optim)
         if autograd:
             terms = loss_module(batch)
             loss_sum(terms).backward()

@@ -29,7 +29,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict
 
-from epochs import adam_step, clip_grad_norm_, minibatches
+from epochs import adam_step, clip_grad_norm_, minibatches, zero_grad
 from torchrl_ue.activations import set_tanh_kernel, tanh_kernel
 
 CRITIC_LOSSES = ("clip_ppo",)
@@ -94,7 +94,7 @@ def critic_epochs(loss_module, critic, optim, batch, orders, minibatch_size, max
     values: list[float] = []
     for order in orders:
         for mb in minibatches(batch, minibatch_size, order):
-            optim.zero_grad()
+            zero_grad(optim)
             values.append(_critic_loss_and_gradients(loss_module, mb).item())
             if not np.isfinite(values[-1]):
                 return values

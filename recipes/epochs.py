@@ -116,3 +116,11 @@ def adam_step(optim: torch.optim.Optimizer) -> None:
             found_inf=getattr(optim, "found_inf", None),
             decoupled_weight_decay=group["decoupled_weight_decay"],
         )
+
+
+def zero_grad(optim: torch.optim.Optimizer) -> None:
+    """``optim.zero_grad()`` (``set_to_none=True``, its default) without its profiler scope
+    and per-call bookkeeping (~50 of its ~55 us per epoch inside the recipe's loop)."""
+    for group in optim.param_groups:
+        for p in group["params"]:
+            p.grad = None

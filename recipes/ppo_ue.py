@@ -44,6 +44,7 @@ from epochs import (  # noqa: E402
     loss_and_gradients,
     loss_sum,
     minibatches,
+    zero_grad,
 )
 from evaluation import Evaluator  # noqa: E402
 from factories import (  # noqa: E402
@@ -316,7 +317,7 @@ def train(cfg: DictConfig, run_dir: Path) -> None:
             steps = 0
             for order in orders:
                 for batch in minibatches(flat, minibatch_size, order):
-                    optim.zero_grad()
+                    zero_grad(optim)  # optim.zero_grad(), lighter
                     terms = loss_and_gradients(loss_module, batch)  # gradients in .grad
                     require_finite(iteration, "loss", loss_sum(terms))  # before the step
                     for params in clip_groups:

@@ -16,7 +16,7 @@ from torchrl_ue import FusedClipPPOLoss
 
 sys.path.insert(0, str(ROOT / "recipes"))
 
-from epochs import adam_step, clip_grad_norm_, loss_and_gradients  # noqa: E402
+from epochs import adam_step, clip_grad_norm_, loss_and_gradients, zero_grad  # noqa: E402
 
 
 def _net_with_grads(scale: float, seed: int = 0) -> nn.Module:
@@ -123,3 +123,14 @@ def test_adam_step_goes_through_step_for_hooks_and_missing_gradients():
     adam_step(optim)
     assert torch.equal(first, before)
     assert float(optim.state[first]["step"]) == 2  # stepped twice (the first two calls)
+
+
+def test_zero_grad_leaves_what_optimizer_zero_grad_leaves():
+    ours, theirs = _net_with_grads(1.0), _net_with_grads(1.0)
+    extra = nn.Parameter(torch.ones(3))  # a second group, with a gradient
+    extra.grad = torch.ones(3)
+    optims = [torch.optim.Adam(m.parameters(), fused=True) for m in (ours, theirs)]
+    optims[0].add_param_group({"params": [extra]})
+    zero_grad(optims[0])
+    optims[1].zero_grad()
+    assert all(p.grad is None for p in [*ours.parameters(), extra, *theirs.parameters()])

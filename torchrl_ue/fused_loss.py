@@ -28,6 +28,7 @@ _ACTIVATIONS = {nn.Tanh: "tanh", FastTanh: "fast_tanh", nn.ReLU: "relu"}
 # ClipPPOLoss's statistics of the importance weights (FusedClipPPOLoss(log_importance_stats=False)
 # leaves them out)
 _IMPORTANCE_STATS = ("ESS", "max_ratio", "mean_ratio")
+_SCALAR = torch.Size([])
 # ClipPPOLoss options the fused pass does not implement (each is off when falsy)
 _UNSUPPORTED = (
     "clip_value",
@@ -341,7 +342,7 @@ class FusedClipPPOLoss(ClipPPOLoss):
                 *(p for *_, params in live for p in params),
             )
             out.update(zip((key for key, *_ in live), losses, strict=True))
-        return TensorDict(out, batch_size=[])
+        return TensorDict._new_unsafe(out, batch_size=_SCALAR)  # any entry fits [], no checks
 
     def forward_backward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """``forward`` and the backward pass of the sum of its ``loss_*`` terms in one call,
@@ -363,7 +364,7 @@ class FusedClipPPOLoss(ClipPPOLoss):
         for _, _, grads, params in parts:
             if grads:
                 _accumulate(params, grads)
-        return TensorDict(out, batch_size=[])
+        return TensorDict._new_unsafe(out, batch_size=_SCALAR)  # any entry fits [], no checks
 
     def critic_forward_backward(self, tensordict: TensorDictBase) -> torch.Tensor:
         """``loss_critic(tensordict)[0].mean()`` (``critic_coeff`` times the value loss, as
@@ -395,10 +396,11 @@ class FusedClipPPOLoss(ClipPPOLoss):
         loss, gradients or None, parameters)``: the actor's objective, then the critic's loss."""
         inputs = self._actor_inputs(tensordict)
         objective, stats, grads = self._actor_kernel(inputs, grad and self._wants_grad(self._actor))
-        log_weight = stats.pop("_log_weight").reshape(tensordict.shape)
+        log_weight = stats.pop("_log_weight")
         if self.log_importance_stats:
             # ESS over dim 0 of the batch as given, as ClipPPOLoss has it: (sum w)^2 / sum w^2
             # with w shifted by the max (ClipPPOLoss's logsumexp form, 5x cheaper)
+            log_weight = log_weight.reshape(tensordict.shape)
             w = (log_weight - log_weight.max(0).values).exp_()
             stats["ESS"] = w.sum(0).square_().div_(w.square().sum(0)).div_(len(log_weight))
         parts = [("loss_objective", objective, grads, self._actor.params)]
