@@ -42,15 +42,10 @@ from tensordict import TensorDict
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "recipes"))
 
-from epochs import (  # noqa: E402
-    adam_step,
-    clip_grad_norm_,
-    loss_and_gradients,
-    loss_sum,
-    zero_grad,
-)
+from epochs import loss_and_gradients, loss_sum  # noqa: E402
 from factories import make_actor, make_critic, make_env, make_loss, make_obs_norm  # noqa: E402
 from guards import require_finite  # noqa: E402
+from lean_optim import adam_step, clip_grad_norm_, zero_grad  # noqa: E402
 
 BATCH = 2048
 

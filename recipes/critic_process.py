@@ -29,7 +29,8 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict
 
-from epochs import adam_step, clip_grad_norm_, minibatches, zero_grad
+from epochs import minibatches
+from lean_optim import adam_step, clip_grad_norm_, zero_grad
 from torchrl_ue.activations import set_tanh_kernel, tanh_kernel
 
 CRITIC_LOSSES = ("clip_ppo",)

@@ -37,15 +37,7 @@ sys.path.insert(0, RECIPES)
 os.environ["PYTHONPATH"] = os.pathsep.join(filter(None, [RECIPES, os.environ.get("PYTHONPATH")]))
 from config_checks import ConfigError, validate  # noqa: E402
 from critic_process import CriticProcess, CriticProcessError, wanted  # noqa: E402
-from epochs import (  # noqa: E402
-    adam_step,
-    clip_grad_norm_,
-    epoch_orders,
-    loss_and_gradients,
-    loss_sum,
-    minibatches,
-    zero_grad,
-)
+from epochs import epoch_orders, loss_and_gradients, loss_sum, minibatches  # noqa: E402
 from evaluation import Evaluator  # noqa: E402
 from factories import (  # noqa: E402
     make_collector,
@@ -55,6 +47,7 @@ from factories import (  # noqa: E402
     scale_schedule,
 )
 from guards import NonFiniteError, require_finite  # noqa: E402
+from lean_optim import adam_step, clip_grad_norm_, zero_grad  # noqa: E402
 from run_io import (  # noqa: E402
     CheckpointError,
     CSVTable,

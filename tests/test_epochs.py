@@ -1,4 +1,5 @@
-"""The epoch helpers of the recipe (recipes/epochs.py): gradients and clipping as torch has them."""
+"""The recipe's epoch helpers (recipes/epochs.py, recipes/lean_optim.py): the gradients, the
+clipping and the Adam step as torch computes them, bit for bit."""
 
 from __future__ import annotations
 
@@ -16,7 +17,8 @@ from torchrl_ue import FusedClipPPOLoss
 
 sys.path.insert(0, str(ROOT / "recipes"))
 
-from epochs import adam_step, clip_grad_norm_, loss_and_gradients, zero_grad  # noqa: E402
+from epochs import loss_and_gradients  # noqa: E402
+from lean_optim import adam_step, clip_grad_norm_, zero_grad  # noqa: E402
 
 
 def _net_with_grads(scale: float, seed: int = 0) -> nn.Module:
