@@ -6,7 +6,7 @@ split into its parts, against a plain-PyTorch floor of the same arithmetic.
     python benchmarks/update.py --versus tanh_torch     # FastTanh against nn.Tanh
     python benchmarks/update.py --threads 2 --fused     # FusedClipPPOLoss against ClipPPOLoss
     python benchmarks/update.py --threads 2 --fused --critic-process
-    python benchmarks/update.py --fused --autograd      # forward_backward against backward()
+    python benchmarks/update.py --fused --autograd      # this epoch body against session 8's
 
 Variants, alternated update by update, on the same synthetic batch (the cost of the
 arithmetic does not depend on the values) and the recipe's own models:
@@ -16,7 +16,8 @@ arithmetic does not depend on the values) and the recipe's own models:
 - ``recipe, compiled loss``: the same with ``torch.compile(loss_module)`` (``--compile``);
 - ``recipe, fused loss``: the same epoch body with ``FusedClipPPOLoss`` (``--fused``; the
   recipe's default, ``loss.fused=auto``), on copies of the same models, its gradients from
-  ``forward_backward``; with ``--autograd`` also through ``forward`` and ``backward()``;
+  ``forward_backward``; with ``--autograd`` also session 8's body (``forward`` and
+  ``backward()``, torch's ``zero_grad`` / ``clip_grad_norm_`` / ``Adam.step``);
 - ``plain torch``: the same networks, loss and optimiser written as bare tensor code
   (no TensorDict, no distribution object): the floor any library pays;
 - ``recipe, fused loss, critic process`` (``--critic-process``): the recipe's default update,
@@ -90,25 +91,29 @@ def build(seed: int = 0, activation: str = "tanh", fused: bool = False):
 
 
 def recipe_update(cfg, actor, critic, loss_module, batch, optim, timings=None, autograd=False):
-    """The epoch body of recipes/ppo_ue.py, optionally timing its parts; ``autograd``: the
-    loss's forward then ``backward()`` even where it has ``forward_backward``."""
+    """The epoch body of recipes/ppo_ue.py, optionally timing its parts; ``autograd``: session
+    8's body instead (the loss's forward then ``backward()`` even where it has
+    ``forward_backward``, torch's own ``zero_grad``, ``clip_grad_norm_`` and ``Adam.step``)."""
     clip_groups = [list(actor.parameters()), list(critic.parameters())]
     keys = [k for k in ("loss_objective", "loss_critic", "kl_approx", "clip_fraction", "entropy")]
     clock = time.perf_counter
+    clip = torch.nn.utils.clip_grad_norm_ if autograd else clip_grad_norm_
+    step = (lambda o: o.step()) if autograd else adam_step
     for _ in range(cfg.optim.epochs):
         t0 = clock()
-        zero_grad(optim)
         if autograd:
+            optim.zero_grad()
             terms = loss_module(batch)
             loss_sum(terms).backward()
         else:
+            zero_grad(optim)
             terms = loss_and_gradients(loss_module, batch)
         require_finite(0, "loss", loss_sum(terms).detach())
         t1 = clock()
         for params in clip_groups:
-            clip_grad_norm_(params, cfg.optim.max_grad_norm)
+            clip(params, cfg.optim.max_grad_norm)
         t2 = clock()
-        adam_step(optim)
+        step(optim)
         t3 = clock()
         for key in keys:
             if key in terms.keys():
@@ -159,7 +164,8 @@ def main() -> None:
     parser.add_argument(
         "--autograd",
         action="store_true",
-        help="with --fused: also the fused loss's forward then backward() (not forward_backward)",
+        help="with --fused: also session 8's epoch body (forward + backward(), torch's optimizer "
+        "calls)",
     )
     parser.add_argument(
         "--critic-process",
@@ -199,7 +205,7 @@ def main() -> None:
             cfg3, actor3, critic3, loss3, batch3, optim3
         )
         if args.autograd:
-            variants[f"recipe ({args.activation}), fused loss through autograd"] = lambda: (
+            variants[f"recipe ({args.activation}), fused loss, session 8's epoch"] = lambda: (
                 recipe_update(cfg3, actor3, critic3, loss3, batch3, optim3, autograd=True)
             )
     critic_process = None
