@@ -55,7 +55,7 @@ def adam_step(optim: torch.optim.Optimizer) -> None:
     beta1, beta2 = group["betas"]
     with torch.no_grad():
         adam(
-            list(params),
+            params,
             [p.grad for p in params],
             [s["exp_avg"] for s in states],
             [s["exp_avg_sq"] for s in states],

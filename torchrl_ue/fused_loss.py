@@ -377,11 +377,10 @@ class FusedClipPPOLoss(ClipPPOLoss):
             loss.backward()
             return loss.detach()
         inputs = self._critic_inputs(tensordict)
-        loss, residual, grads = self._critic_kernel(inputs, self._wants_grad(self._critic))
+        loss, _, grads = self._critic_kernel(inputs, self._wants_grad(self._critic))
         if grads is not None:
             _accumulate(self._critic.params, grads)
-        # the value as loss_critic's mean has it: critic_coeff applied before the mean
-        return self._value_loss(residual).mul_(self._critic_coeff()).mean()
+        return loss
 
     def _falls_back(self, tensordict: TensorDictBase) -> bool:
         """Whether the batch goes to ``ClipPPOLoss.forward`` (no advantage, a ``shifted_valid``
@@ -566,7 +565,8 @@ class FusedClipPPOLoss(ClipPPOLoss):
             hidden, value = _mlp_forward(x, critic.params, critic.activation)
             value = value.reshape(-1)
             residual = value - target
-            loss = self._value_loss(residual).mean() * self._critic_coeff()
+            # critic_coeff before the mean, as ClipPPOLoss (loss_critic, then the mean) has it
+            loss = self._value_loss(residual).mul_(self._critic_coeff()).mean()
             if not grad:
                 return loss, residual, None
             d_value = self._value_grad(residual, 1.0 / n)
