@@ -13,6 +13,9 @@ walks), and one seed for every round would measure one trajectory per contender:
 - ``recipe U=0.96, ClipPPOLoss`` (``--unfused``): the same with ``loss.fused=false``;
 - ``recipe U=0.96, critic in the trainer`` (``--one-process``): the same with
   ``optim.critic_process=false`` (the critic's epochs after the actor's, in the trainer);
+- ``recipe U=0.96, gymnasium's step`` (``--gymnasium-step``): the same with
+  ``env.batched_step=false`` (each sub-env's own ``Walker2dEnv.step`` through
+  ``SyncVectorEnv``, instead of ``recipes/walker2d_step.py``: the same values);
 - ``SB3 PPO n_envs=1`` / ``n_envs=8``: Stable-Baselines3 PPO on the same update settings
   (2,048 frames per update, 80 epochs, full batch, clip 0.2); needs ``pip install -e ".[bench]"``;
 - ``raw stepping``: gymnasium ``SyncVectorEnv`` with random actions, no learning (the ceiling);
@@ -181,6 +184,11 @@ def main(argv: list[str] | None = None) -> None:
         action="store_true",
         help="also the recipe with the critic's epochs in the trainer (optim.critic_process=false)",
     )
+    parser.add_argument(
+        "--gymnasium-step",
+        action="store_true",
+        help="also the recipe with gymnasium's own Walker2d step (env.batched_step=false)",
+    )
     args = parser.parse_args(argv)
 
     contenders = {
@@ -196,6 +204,11 @@ def main(argv: list[str] | None = None) -> None:
         one = "recipe U=0.96, critic in the trainer"
         contenders[one] = lambda wd, i: recipe(
             0.96, args.frames, wd, f"u096_one_{i}", "optim.critic_process=false", name=one, seed=i
+        )
+    if args.gymnasium_step:
+        gym_step = "recipe U=0.96, gymnasium's step"
+        contenders[gym_step] = lambda wd, i: recipe(
+            0.96, args.frames, wd, f"u096_gym_{i}", "env.batched_step=false", name=gym_step, seed=i
         )
     skipped = []
     if importlib.util.find_spec("stable_baselines3") is not None:
@@ -254,6 +267,8 @@ def main(argv: list[str] | None = None) -> None:
         pairs.append(("recipe U=0.96, ClipPPOLoss", None, " (the fused loss's gain)"))
     if args.one_process:
         pairs.append(("recipe U=0.96, critic in the trainer", None, " (the critic process's gain)"))
+    if args.gymnasium_step:
+        pairs.append(("recipe U=0.96, gymnasium's step", None, " (the batched step's gain)"))
     sb3 = [name for name in med if name.startswith("SB3")]
     if sb3:
         pairs.append((max(sb3, key=med.get), 2.0, " (the better SB3)"))

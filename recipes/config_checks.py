@@ -126,6 +126,7 @@ def validate(cfg: DictConfig) -> None:
     num_envs = _positive_int(cfg, "env.num_envs")
     _positive_int(cfg, "env.max_episode_steps")
     _boolean(cfg, "env.normalize_obs")
+    _boolean(cfg, "env.batched_step")
 
     workers = _positive_int(cfg, "collector.workers")
     fpb = _positive_int(cfg, "collector.frames_per_batch")

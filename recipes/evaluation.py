@@ -32,7 +32,9 @@ def _blocks(episodes: int, workers: int) -> list[tuple[int, int]]:
 
 
 def _run_block(cfg, actor, start: int, stop: int, horizon: int, seed: int) -> torch.Tensor:
-    env = make_env(cfg.env.name, stop - start, horizon, seed=seed + start)
+    env = make_env(
+        cfg.env.name, stop - start, horizon, seed=seed + start, batched_step=cfg.env.batched_step
+    )
     try:
         return evaluate(env, actor, horizon)
     finally:

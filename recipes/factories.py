@@ -34,7 +34,12 @@ ACTIVATIONS = {"tanh": FastTanh, "tanh_torch": nn.Tanh, "relu": nn.ReLU, "elu": 
 
 # --------------------------------------------------------------------------- environments
 def make_env(
-    name: str, num_envs: int, max_episode_steps: int, *, seed: int | None = None
+    name: str,
+    num_envs: int,
+    max_episode_steps: int,
+    *,
+    seed: int | None = None,
+    batched_step: bool = True,
 ) -> SyncGymEnv:
     """``num_envs`` copies of a gymnasium env in one in-process vector env.
 
@@ -50,6 +55,9 @@ def make_env(
         num_envs: number of sub-environments.
         max_episode_steps: horizon; episodes are truncated there.
         seed: seeds sub-env ``i`` with ``seed + i``.
+        batched_step: Walker2d-v5 stepped for all sub-envs at once
+            (:class:`walker2d_step.Walker2dBatchStep`: gymnasium's values, less Python);
+            no effect on other envs.
 
     Observation normalisation, when configured, lives in the models
     (:class:`normalization.RunningObsNorm`), not in the env.
@@ -64,7 +72,7 @@ def make_env(
         autoreset_mode=AutoresetMode.DISABLED,
         copy=False,  # SyncGymEnv copies the observations itself (as float32)
     )
-    env = SyncGymEnv(venv)
+    env = SyncGymEnv(venv, batched_step=batched_step)
     if seed is not None:
         env.set_seed(seed)
     return env
@@ -78,7 +86,13 @@ def make_collector(env_cfg, collector_cfg, policy, *, total_frames: int, postpro
     ``update_policy_weights_()`` after each update carries the weights, the
     gate's threshold and snapshot, and the normalisation statistics to them.
     """
-    make = partial(make_env, env_cfg.name, env_cfg.num_envs, env_cfg.max_episode_steps)
+    make = partial(
+        make_env,
+        env_cfg.name,
+        env_cfg.num_envs,
+        env_cfg.max_episode_steps,
+        batched_step=env_cfg.batched_step,
+    )
     kwargs = {
         "frames_per_batch": collector_cfg.frames_per_batch,
         "total_frames": total_frames,

@@ -20,6 +20,8 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from walker2d_step import Walker2dBatchStep
+
 _MAX_STEPS = torch.iinfo(torch.int64).max
 
 
@@ -95,6 +97,10 @@ class SyncGymEnv(EnvBase):
         venv: a ``SyncVectorEnv`` with ``autoreset_mode=AutoresetMode.DISABLED`` and ``Box``
             observation and action spaces (``copy=False`` spares it a copy of the observations:
             they are always copied here).
+        batched_step: step sub-envs that are all gymnasium's Walker2d-v5 with
+            :class:`walker2d_step.Walker2dBatchStep` (the same values as their own ``step``, at
+            a fraction of its Python cost) instead of ``venv.step``; ignored for other envs.
+            Defaults to ``True``.
 
     Examples:
         >>> import gymnasium as gym
@@ -108,7 +114,7 @@ class SyncGymEnv(EnvBase):
         (torch.Size([2, 3, 1]), [[3], [3]])
     """
 
-    def __init__(self, venv: SyncVectorEnv) -> None:
+    def __init__(self, venv: SyncVectorEnv, *, batched_step: bool = True) -> None:
         if getattr(venv, "autoreset_mode", None) != AutoresetMode.DISABLED:
             raise ValueError(
                 "SyncGymEnv needs SyncVectorEnv(..., autoreset_mode=AutoresetMode.DISABLED): "
@@ -122,6 +128,7 @@ class SyncGymEnv(EnvBase):
         n = venv.num_envs
         super().__init__(batch_size=torch.Size([n]))
         self.venv = venv
+        self.batched_step = Walker2dBatchStep.for_venv(venv) if batched_step else None
         column = (n, 1)
         self.observation_spec = Composite(
             observation=_box_spec(obs_space, n),
@@ -150,7 +157,10 @@ class SyncGymEnv(EnvBase):
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get("action").detach().cpu().numpy()
-        obs, reward, terminated, truncated, _ = self.venv.step(action)
+        if self.batched_step is not None:
+            obs, reward, terminated, truncated = self.batched_step(action)
+        else:
+            obs, reward, terminated, truncated, _ = self.venv.step(action)
         # the casts and the done column in numpy (the same values as torch's casts, at a
         # fraction of the per-op cost on arrays of 16), one torch.from_numpy each
         column = (self.batch_size[0], 1)
@@ -170,9 +180,13 @@ class SyncGymEnv(EnvBase):
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         reset = None if tensordict is None else tensordict.get("_reset", None)
+        mask = None
         if reset is not None:  # a partial reset: the sub-envs marked, the others as they are
-            kwargs.setdefault("options", {})["reset_mask"] = reset.reshape(-1).numpy()
+            mask = reset.reshape(-1).numpy()
+            kwargs.setdefault("options", {})["reset_mask"] = mask
         obs, _ = self.venv.reset(**kwargs)
+        if self.batched_step is not None:
+            self.batched_step.reset(mask)
         n = self.batch_size[0]
         zeros = torch.zeros((n, 1), dtype=torch.bool)
         return TensorDict._new_unsafe(

@@ -63,6 +63,7 @@ def test_same_specs_and_same_rollout_with_partial_resets_as_the_torchrl_stack(na
     expected_env.set_seed(3)
     env = make_env(name, n, horizon, seed=3)  # the recipe's: SyncGymEnv over DropInfo sub-envs
     assert isinstance(env, SyncGymEnv)
+    assert (env.batched_step is not None) == (name == "Walker2d-v5")  # walker2d_step's path
     for attr in (*SPECS, "full_state_spec"):
         assert getattr(env, attr) == getattr(expected_env, attr), attr
     g = torch.Generator().manual_seed(0)
