@@ -6,7 +6,9 @@
 Contenders run in fresh processes, alternating, ``--repeats`` times each, round ``i`` with seed
 ``i`` for all of them: the cost of a run depends on its trajectory (MuJoCo's step takes ~80 to
 ~150 µs with the walker's contacts, so a policy that crawls collects slower than one that
-walks), and one seed for every round would measure one trajectory per contender:
+walks), and one seed for every round would measure one trajectory per contender. Every other
+round runs the contenders in the reverse order, so that a machine that drifts within a round
+(on this VM one core's speed moves by up to 1.5x for seconds) favours no place in the order:
 
 - ``recipe U=0.96``: ``recipes/ppo_ue.py experiment=paper`` (Walker2d-v5), U = 0.96;
 - ``recipe U=1.0``: the same with U = 1.0 (the gate still computes ratios; it gates nothing);
@@ -225,7 +227,8 @@ def main(argv: list[str] | None = None) -> None:
     steal: dict[str, float] = dict.fromkeys(contenders, 0.0)
     with tempfile.TemporaryDirectory() as workdir:
         for i in range(args.repeats):  # alternate: each round runs every contender once
-            for name, run in contenders.items():
+            order = list(contenders.items())
+            for name, run in order if i % 2 == 0 else order[::-1]:
                 ticks = cpu_ticks()
                 value, peak = run(Path(workdir), i)
                 stolen = steal_share(ticks, cpu_ticks())
