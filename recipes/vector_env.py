@@ -128,7 +128,9 @@ class SyncGymEnv(EnvBase):
         n = venv.num_envs
         super().__init__(batch_size=torch.Size([n]))
         self.venv = venv
-        self.batched_step = Walker2dBatchStep.for_venv(venv) if batched_step else None
+        self.batched_step = (
+            Walker2dBatchStep.for_venv(venv, transparent=(DropInfo,)) if batched_step else None
+        )
         column = (n, 1)
         self.observation_spec = Composite(
             observation=_box_spec(obs_space, n),

@@ -27,18 +27,18 @@ from gymnasium.wrappers import OrderEnforcing, PassiveEnvChecker, TimeLimit
 
 # wrappers whose step adds nothing to Walker2dEnv.step but the time limit (read here) and
 # bookkeeping (OrderEnforcing's reset-before-step check; the passive checker's first-step
-# checks); vector_env.DropInfo (dropping the info dict) is added by name to avoid a cycle
+# checks)
 _TRANSPARENT = (TimeLimit, OrderEnforcing, PassiveEnvChecker)
 
 
-def _walker(env):
+def _walker(env, transparent: tuple[type, ...]):
     """``(Walker2dEnv, max_episode_steps or None)`` if ``env`` is gymnasium's Walker2d-v5 under
-    transparent wrappers only, else ``None``."""
+    ``transparent`` wrappers only, else ``None``."""
     limit = None
     while not isinstance(env, Walker2dEnv):
         if isinstance(env, TimeLimit):
             limit = env._max_episode_steps if limit is None else min(limit, env._max_episode_steps)
-        elif not isinstance(env, _TRANSPARENT) and type(env).__name__ != "DropInfo":
+        elif not isinstance(env, transparent):
             return None
         env = getattr(env, "env", None)
         if env is None:
@@ -92,11 +92,15 @@ class Walker2dBatchStep:
         self._needs_reset = np.ones(n, dtype=bool)
 
     @classmethod
-    def for_venv(cls, venv: SyncVectorEnv) -> Walker2dBatchStep | None:
+    def for_venv(
+        cls, venv: SyncVectorEnv, *, transparent: tuple[type, ...] = ()
+    ) -> Walker2dBatchStep | None:
         """The batched step for ``venv``'s sub-envs if they are all gymnasium's Walker2d-v5
-        under ``TimeLimit`` / ``OrderEnforcing`` / ``PassiveEnvChecker`` / ``DropInfo`` only
-        (and do not render), else ``None``."""
-        found = [_walker(env) for env in venv.envs]
+        under ``TimeLimit`` / ``OrderEnforcing`` / ``PassiveEnvChecker`` wrappers only, and
+        those of ``transparent`` (wrappers whose ``step`` only passes the step on, such as
+        :class:`vector_env.DropInfo`), and do not render; else ``None``."""
+        transparent = (*_TRANSPARENT, *transparent)
+        found = [_walker(env, transparent) for env in venv.envs]
         if not found or any(f is None for f in found):
             return None
         return cls([w for w, _ in found], [lim for _, lim in found])

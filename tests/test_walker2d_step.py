@@ -52,7 +52,7 @@ def walkers(kwargs_per_env, horizon, wrap=DropInfo):
 def test_same_values_and_physics_as_gymnasiums_step(kwargs_per_env):
     horizon = 12
     expected, fast = walkers(kwargs_per_env, horizon), walkers(kwargs_per_env, horizon)
-    batch = Walker2dBatchStep.for_venv(fast)
+    batch = Walker2dBatchStep.for_venv(fast, transparent=(DropInfo,))
     assert batch is not None
     for v in (expected, fast):
         v.reset(seed=5)
@@ -116,9 +116,15 @@ def test_declines_what_it_would_step_otherwise(make):
     assert Walker2dBatchStep.for_venv(mixed) is None
 
 
+def test_only_the_wrappers_it_is_told_are_transparent():
+    venv = walkers([{}] * 2, 5)  # under DropInfo
+    assert Walker2dBatchStep.for_venv(venv) is None
+    assert Walker2dBatchStep.for_venv(venv, transparent=(DropInfo,)) is not None
+
+
 def test_refuses_a_finished_episode_and_a_wrong_action_shape():
     venv = walkers([{}] * 2, 2)
-    batch = Walker2dBatchStep.for_venv(venv)
+    batch = Walker2dBatchStep.for_venv(venv, transparent=(DropInfo,))
     with pytest.raises(RuntimeError, match=r"sub-envs \[0, 1\] must be reset"):
         batch(np.zeros((2, 6), np.float32))  # never reset
     venv.reset(seed=0)
