@@ -24,7 +24,10 @@ round runs the contenders in the reverse order, so that a machine that drifts wi
 
 and, as a controlled measurement of the gate alone, the policy forward time of the bare actor
 and of the gate on the same observations. Ratios are given of the medians and paired (the
-median over rounds of the ratio within a round, robust to the machine's drift between rounds).
+median over rounds of the ratio within a round, robust to the machine's drift between rounds),
+with a 95 % percentile-bootstrap interval of the paired median (whole rounds resampled) and each
+round's ratio: with 3 to 5 rounds on a machine whose speed moves by ±15 % between runs, the
+interval says how much one table can settle.
 
 frames/s counts only the training loop (not imports, not the final evaluation);
 peak memory is the largest summed resident set of the contender's process tree; steal is the
@@ -39,6 +42,7 @@ import importlib.util
 import json
 import os
 import platform
+import random
 import statistics
 import subprocess
 import sys
@@ -132,6 +136,19 @@ def recipe(
         }
     )
     return int(rows[-1]["frames"]) / float(rows[-1]["wall_time"]), peak
+
+
+def paired_interval(
+    ours: list[float], other: list[float], *, level: float = 0.95, draws: int = 4000, seed: int = 0
+) -> tuple[float, float]:
+    """A percentile bootstrap interval for the median of the per-round ratios ``ours[i] /
+    other[i]``, resampling whole rounds (so that each round's shared drift stays paired).
+    With one round, the interval is that round's ratio."""
+    ratios = [a / b for a, b in zip(ours, other, strict=True)]
+    rng = random.Random(seed)
+    medians = sorted(statistics.median(rng.choices(ratios, k=len(ratios))) for _ in range(draws))
+    tail = (1.0 - level) / 2
+    return medians[int(tail * (draws - 1))], medians[int((1.0 - tail) * (draws - 1))]
 
 
 def contender(which: str, frames: int, n_envs: int, seed: int = 0) -> tuple[float, int]:
@@ -278,13 +295,17 @@ def main(argv: list[str] | None = None) -> None:
     pairs.append((next(name for name in med if name.startswith("raw")), 0.5, ""))
     lines += [
         "",
-        "| ratio | of medians | paired (median of per-round ratios) | target |",
-        "|---|---:|---:|---:|",
+        "| ratio | of medians | paired (median of per-round ratios) | 95 % interval of paired "
+        "(bootstrap over rounds) | per round | target |",
+        "|---|---:|---:|---:|---|---:|",
     ]
     for other, target, note in pairs:
-        paired = statistics.median(a / b for a, b in zip(fps["recipe U=0.96"], fps[other]))
+        rounds = [a / b for a, b in zip(fps["recipe U=0.96"], fps[other], strict=True)]
+        low, high = paired_interval(fps["recipe U=0.96"], fps[other])
         lines.append(
-            f"| recipe U=0.96 / {other}{note} | {ours / med[other]:.2f} | {paired:.2f} "
+            f"| recipe U=0.96 / {other}{note} | {ours / med[other]:.2f} "
+            f"| {statistics.median(rounds):.2f} | {low:.2f}–{high:.2f} "
+            f"| {', '.join(f'{r:.2f}' for r in rounds)} "
             f"| {'—' if target is None else f'≥ {target}'} |"
         )
     lines.append("")

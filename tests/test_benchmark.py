@@ -19,6 +19,7 @@ def test_throughput_benchmark_produces_the_table(tmp_path):
         assert row in proc.stdout
     assert "(the fused loss's gain)" in proc.stdout
     assert "recipe U=0.96 / recipe U=1.0" in proc.stdout and "paired" in proc.stdout
+    assert "95 % interval of paired" in proc.stdout and "per round" in proc.stdout
     assert "Policy forward per vector step" in proc.stdout and "UncertaintyGate" in proc.stdout
     assert "ms per 2,048-frame iteration" in proc.stdout
     report = out.read_text()
@@ -34,3 +35,17 @@ def test_steal_share_reads_proc_stat_deltas():
     assert steal_share((0, 0), (0, 0)) == 0.0
     steal, total = cpu_ticks()
     assert 0 <= steal <= total and total > 0  # Linux: /proc/stat is there
+
+
+def test_paired_interval_brackets_the_paired_median_and_collapses_for_one_round():
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from throughput import paired_interval
+
+    assert paired_interval([6.0], [3.0]) == (2.0, 2.0)
+    ours, other = [5.0, 6.0, 4.0, 7.0, 5.5], [2.5, 2.0, 2.5, 2.8, 2.6]
+    ratios = sorted(a / b for a, b in zip(ours, other))  # 1.6, 2.0, 2.115, 2.5, 3.0
+    low, high = paired_interval(ours, other)
+    assert ratios[0] <= low <= ratios[2] <= high <= ratios[-1]
+    assert low < high
+    # resampling whole rounds: the same per-round ratios give the same interval
+    assert paired_interval([2 * a for a in ours], [2 * b for b in other]) == (low, high)
