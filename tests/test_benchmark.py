@@ -10,14 +10,14 @@ ROOT = Path(__file__).resolve().parents[1]
 def test_throughput_benchmark_produces_the_table(tmp_path):
     out = tmp_path / "perf.md"
     cmd = [sys.executable, "benchmarks/throughput.py", "--frames", "2048", "--repeats", "1",
-           "--raw-envs", "4", "--unfused", "--markdown", str(out)]  # fmt: skip
+           "--raw-envs", "4", "--unfused", "--gymnasium-step", "--markdown", str(out)]  # fmt: skip
     proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     rows = ("| recipe U=0.96 |", "| recipe U=1.0 |", "| recipe U=0.96, ClipPPOLoss |",
-            "| raw stepping x4 |")  # fmt: skip
+            "| recipe U=0.96, gymnasium's step |", "| raw stepping x4 |")  # fmt: skip
     for row in rows:
         assert row in proc.stdout
-    assert "(the fused loss's gain)" in proc.stdout
+    assert "(the fused loss's gain)" in proc.stdout and "(the batched step's gain)" in proc.stdout
     assert "recipe U=0.96 / recipe U=1.0" in proc.stdout and "paired" in proc.stdout
     assert "95 % interval of paired" in proc.stdout and "per round" in proc.stdout
     assert "Policy forward per vector step" in proc.stdout and "UncertaintyGate" in proc.stdout
