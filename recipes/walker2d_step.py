@@ -62,7 +62,6 @@ class Walker2dBatchStep:
     """
 
     def __init__(self, walkers: list[Walker2dEnv], limits: list[int | None]) -> None:
-        self.walkers = walkers
         n = len(walkers)
         self._sims = [(w.model, w.data, w.frame_skip) for w in walkers]
         nq = {w.model.nq for w in walkers}
@@ -71,23 +70,19 @@ class Walker2dBatchStep:
         self._qpos = np.empty((n, nq.pop()))
         self._qvel = np.empty((n, walkers[0].model.nv))
         self._x_before = np.empty(n)
-
-        def column(values, dtype=np.float64):
-            return np.array(values, dtype=dtype)
-
-        self._dt = column([w.dt for w in walkers])
-        self._forward_weight = column([w._forward_reward_weight for w in walkers])
-        self._healthy_reward = column([w._healthy_reward for w in walkers])
+        self._dt = np.array([w.dt for w in walkers], np.float64)
+        self._forward_weight = np.array([w._forward_reward_weight for w in walkers], np.float64)
+        self._healthy_reward = np.array([w._healthy_reward for w in walkers], np.float64)
         self._ctrl_weight = [w._ctrl_cost_weight for w in walkers]
-        self._z_range = column([w._healthy_z_range for w in walkers]).T
-        self._angle_range = column([w._healthy_angle_range for w in walkers]).T
-        self._terminates = column([w._terminate_when_unhealthy for w in walkers], bool)
+        self._z_range = np.array([w._healthy_z_range for w in walkers], np.float64).T
+        self._angle_range = np.array([w._healthy_angle_range for w in walkers], np.float64).T
+        self._terminates = np.array([w._terminate_when_unhealthy for w in walkers], bool)
         excluded = {w._exclude_current_positions_from_observation for w in walkers}
         if len(excluded) != 1:
             raise ValueError("Walker2dBatchStep needs one observation layout for all sub-envs.")
         self._first = 1 if excluded.pop() else 0
         inf = np.iinfo(np.int64).max
-        self._limit = column([inf if lim is None else lim for lim in limits], np.int64)
+        self._limit = np.array([inf if lim is None else lim for lim in limits], np.int64)
         self._elapsed = np.zeros(n, dtype=np.int64)
         self._needs_reset = np.ones(n, dtype=bool)
 
