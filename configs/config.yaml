@@ -9,10 +9,16 @@ defaults:
 
 seed: 0
 resume: false          # true: continue hydra.run.dir from its checkpoint; auto: if there is one
-threads:               # torch.set_num_threads per phase (measured: benchmarks/, docs/performance.md)
+device: auto           # models, GAE and the update: auto (cuda when present, else cpu) | cpu | cuda[:N];
+                       # collection always runs on CPU workers, which get the weights after each update
+threads:               # torch.set_num_threads per phase (docs/performance.md)
   collect: 1           # small per-step forwards: extra threads only cost
-  train: 2             # full-batch epochs: both cores help (with optim.critic_process, one
-                       # runs the actor's epochs, the other the critic's process)
+  train: 2             # full-batch epochs: both cores help
+
+compile:               # torch.compile, as in TorchRL's sota recipes (off: see docs/performance.md)
+  loss: false          # the loss module of the update
+  policy: false        # the collector's policy (the collector's compile_policy)
+  mode: null           # torch.compile mode (null: the default)
 
 collector:
   frames_per_batch: 2048     # T_u, the update interval
@@ -25,7 +31,7 @@ ue:
 
 policy:
   hidden: [64, 64]
-  activation: tanh           # tanh (fast kernel) | tanh_torch (nn.Tanh) | relu | elu
+  activation: tanh           # tanh | relu | elu
   head_gain: 1.0             # orthogonal gain of the action-mean layer
   distribution: normal       # normal | tanh_normal
   std: scheduled             # scheduled (the paper: annealed, not learned) | learned
@@ -43,10 +49,7 @@ optim:
   adam_eps: 1.0e-5
   epochs: 80                 # K
   minibatch_size: 2048       # = frames_per_batch: full batch
-  max_grad_norm: 0.5
-  critic_process: auto       # the critic's epochs in a second process beside the actor's (same
-                             # numbers as one process at one thread each); auto: for clip_ppo
-                             # with threads.train >= 2 | true | false
+  max_grad_norm: 0.5          # clip_grad_norm_ per network (actor, critic)
 
 advantage:
   gamma: 0.99

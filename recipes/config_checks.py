@@ -13,10 +13,10 @@ from typing import Any
 
 from omegaconf import DictConfig, ListConfig
 
-import critic_process
-from factories import ACTIVATIONS, LOSSES
-from vector_env import non_box_spaces
+from recipes.factories import ACTIVATIONS, LOSSES
+from recipes.vector_env import non_box_spaces
 
+COMPILE_MODES = ("default", "reduce-overhead", "max-autotune", "max-autotune-no-cudagraphs")
 LOGGER_PACKAGES = {"csv": None, "tensorboard": "tensorboard", "wandb": "wandb", "mlflow": "mlflow"}
 
 
@@ -68,16 +68,24 @@ def _choice(cfg, key, choices):
     return _check(cfg, key, lambda v: v in choices, f"one of {', '.join(choices)}")
 
 
-def _unfusable(cfg) -> str:
-    """What in the models FusedClipPPOLoss does not implement ('' if nothing)."""
-    if _get(cfg, "policy.std") != "scheduled":
-        return "a learned std (policy.std=learned)"
-    if _get(cfg, "policy.distribution") != "normal":
-        return f"policy.distribution={_get(cfg, 'policy.distribution')}"
-    for key in ("policy.activation", "critic.activation"):
-        if _get(cfg, key) == "elu":
-            return f"{key}=elu"
-    return ""
+def _device(cfg, key):
+    """``auto``, ``cpu``, or a CUDA device that this machine has."""
+    import torch
+
+    value = _get(cfg, key)
+    if value in ("auto", "cpu"):
+        return value
+    try:
+        device = torch.device(value)
+    except (RuntimeError, TypeError):
+        raise ConfigError(key, value, "auto, cpu or cuda[:N]") from None
+    if device.type != "cuda":
+        raise ConfigError(key, value, "auto, cpu or cuda[:N]")
+    if not torch.cuda.is_available():
+        raise ConfigError(key, value, "a CUDA device, and this machine has none; use auto or cpu")
+    if device.index is not None and device.index >= torch.cuda.device_count():
+        raise ConfigError(key, value, f"one of the {torch.cuda.device_count()} CUDA devices")
+    return value
 
 
 def _hidden(cfg, key):
@@ -114,6 +122,15 @@ def validate(cfg: DictConfig) -> None:
     _check(cfg, "resume", lambda v: v is True or v is False or v == "auto", "true, false or auto")
     _positive_int(cfg, "threads.collect")
     _positive_int(cfg, "threads.train")
+    _device(cfg, "device")
+    _boolean(cfg, "compile.loss")
+    _boolean(cfg, "compile.policy")
+    _check(
+        cfg,
+        "compile.mode",
+        lambda v: v is None or v in COMPILE_MODES,
+        f"null or one of {', '.join(COMPILE_MODES)}",
+    )
 
     name = _check(cfg, "env.name", lambda v: isinstance(v, str) and v != "", "a gymnasium env id")
     if name not in known_env_ids():
@@ -126,7 +143,6 @@ def validate(cfg: DictConfig) -> None:
     num_envs = _positive_int(cfg, "env.num_envs")
     _positive_int(cfg, "env.max_episode_steps")
     _boolean(cfg, "env.normalize_obs")
-    _boolean(cfg, "env.batched_step")
 
     workers = _positive_int(cfg, "collector.workers")
     fpb = _positive_int(cfg, "collector.frames_per_batch")
@@ -175,24 +191,6 @@ def validate(cfg: DictConfig) -> None:
     if loss in ("clip_ppo",):
         _check(
             cfg, "loss.clip_epsilon", lambda v: _is_number(v) and 0 < v < 1, "a number in (0, 1)"
-        )
-        fused = _check(
-            cfg, "loss.fused", lambda v: v in (True, False, "auto"), "auto, true or false"
-        )
-        unsupported = _unfusable(cfg)
-        if fused is True and unsupported:
-            raise ConfigError(
-                "loss.fused", True, f"the fused loss cannot run {unsupported}; use auto or false"
-            )
-    separate = _check(
-        cfg, "optim.critic_process", lambda v: v in (True, False, "auto"), "auto, true or false"
-    )
-    not_separable = critic_process.unsupported(cfg)
-    if separate is True and not_separable:
-        raise ConfigError(
-            "optim.critic_process",
-            True,
-            f"the critic's epochs cannot run apart with {not_separable}; use auto or false",
         )
     if loss == "klpen_ppo":
         _positive_number(cfg, "loss.dtarg")

@@ -1,11 +1,11 @@
 """Test episodes over several processes: the same episodes as in one process, sooner.
 
-One evaluation of the paper's setting is 100 episodes of up to 2,048 steps side by side; once
-the policy walks that is ~200k env steps in one process, about a quarter of a 1M-frame run
-(`docs/performance.md`). :class:`Evaluator` splits the episodes into contiguous blocks, runs
-the first in the trainer and the others in worker processes kept for the whole run, and
-seeds block ``[a, b)`` with ``seed + a``, so sub-env ``i`` always starts from ``seed + i``:
-the returns are those of one process evaluating all episodes.
+One evaluation of the paper's setting is 100 episodes of up to 2,048 steps side by side: up
+to ~200k env steps. :class:`Evaluator` splits the episodes into contiguous blocks, runs the
+first in the trainer and the others in worker processes kept for the whole run, and seeds
+block ``[a, b)`` with ``seed + a``, so sub-env ``i`` always starts from ``seed + i``: the
+returns are those of one process evaluating all episodes. Every block runs a CPU copy of the
+actor (the trainer's may live on a GPU), loaded with the trainer's weights at each call.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from concurrent.futures import Future, ProcessPoolExecutor
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from factories import evaluate, make_env, make_models
+from recipes.factories import evaluate, make_env, make_models
 
 _WORKER_ACTOR = None  # the worker process's copy of the actor, built by its warm-up
 
@@ -32,9 +32,7 @@ def _blocks(episodes: int, workers: int) -> list[tuple[int, int]]:
 
 
 def _run_block(cfg, actor, start: int, stop: int, horizon: int, seed: int) -> torch.Tensor:
-    env = make_env(
-        cfg.env.name, stop - start, horizon, seed=seed + start, batched_step=cfg.env.batched_step
-    )
+    env = make_env(cfg.env.name, stop - start, horizon, seed=seed + start)
     try:
         return evaluate(env, actor, horizon)
     finally:
@@ -80,8 +78,8 @@ class Evaluator:
         cfg: the recipe's config (env, policy and eval groups are read).
         seed: sub-env ``i`` is seeded ``seed + i``, at every evaluation.
 
-    Call it with the policy (the gate: transparent under the deterministic exploration type)
-    and the actor whose weights the workers copy; :meth:`close` ends the workers.
+    Call it with the trained actor (on any device) and the horizon; :meth:`close` ends the
+    workers.
     """
 
     def __init__(self, cfg: DictConfig, seed: int) -> None:
@@ -89,6 +87,7 @@ class Evaluator:
         self.blocks = _blocks(int(cfg.eval.episodes), int(cfg.eval.workers))
         self._pool: ProcessPoolExecutor | None = None
         self._config = OmegaConf.to_container(cfg, resolve=True)
+        self._actor = make_models(cfg, critic=False)[0]  # the trainer's block's CPU copy
         # the workers start now: their start-up (a few seconds of imports) then overlaps the
         # first iterations instead of delaying the first evaluation
         self._workers()
@@ -105,24 +104,23 @@ class Evaluator:
                 self._pool.submit(_warm_up, self._config)
         return self._pool
 
-    def __call__(self, policy, actor, horizon: int) -> torch.Tensor:
+    def __call__(self, actor, horizon: int) -> torch.Tensor:
         """One return per episode, in sub-env order."""
         (first, *others) = self.blocks
+        state = {k: v.detach().to("cpu", copy=True) for k, v in actor.state_dict().items()}
+        self._actor.load_state_dict(state)
         futures: list[Future] = []
         if others:
-            state = {k: v.detach().clone() for k, v in actor.state_dict().items()}
             futures = [
                 self._workers().submit(_worker_block, self._config, state, a, b, horizon, self.seed)
                 for a, b in others
             ]
         # one intra-op thread, as in collection: per-step forwards are small, and a second
-        # (spinning) OpenMP thread here would take the core a worker runs on (measured: the
-        # final evaluation of a 1M-frame run, 100 episodes, 2 workers: 30 s with 2 threads,
-        # 18-22 s with 1; one process: 34 s)
+        # (spinning) OpenMP thread here would take the core a worker runs on
         threads = torch.get_num_threads()
         torch.set_num_threads(1)
         try:
-            returns = [_run_block(self.cfg, policy, *first, horizon, self.seed)]
+            returns = [_run_block(self.cfg, self._actor, *first, horizon, self.seed)]
             returns += [f.result() for f in futures]
         finally:
             torch.set_num_threads(threads)

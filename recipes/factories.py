@@ -1,4 +1,4 @@
-"""Builders for the PPO-UE recipe: environments, actor, critic, loss, evaluation.
+"""Builders for the PPO-UE recipe: environments, collector, actor, critic, loss, evaluation.
 
 Kept apart from ``ppo_ue.py`` so that the recipe reads top to bottom as the
 algorithm; each function here builds one thing from its slice of the config.
@@ -7,14 +7,11 @@ algorithm; each function here builds one thing from its slice of the config.
 from __future__ import annotations
 
 import math
-import sys
-from collections.abc import Callable
 from functools import partial
 
 import gymnasium as gym
 import torch
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
-from tensordict import TensorDict
 from tensordict.nn import AddStateIndependentNormalScale, TensorDictModule
 from torch import nn
 from torchrl.collectors import Collector, MultiSyncCollector
@@ -22,14 +19,19 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import A2CLoss, ClipPPOLoss, KLPENPPOLoss, ReinforceLoss
 
-from normalization import RunningObsNorm
-from torchrl_ue import AnnealedNormalScale, FastTanh, FusedClipPPOLoss
-from vector_env import DropInfo, SyncGymEnv
+from recipes.normalization import RunningObsNorm
+from recipes.vector_env import DropInfo, SyncGymEnv
+from torchrl_ue import AnnealedNormalScale
 
 LOSSES = ("clip_ppo", "klpen_ppo", "a2c", "reinforce")
-# "tanh" is FastTanh: torch.tanh or its sigmoid form, whichever is faster on this CPU
-# (torchrl_ue.activations; the two agree within 2e-7); "tanh_torch" is nn.Tanh itself.
-ACTIVATIONS = {"tanh": FastTanh, "tanh_torch": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU}
+ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU}
+
+
+def resolve_device(name: str) -> torch.device:
+    """The ``device`` key: ``auto`` is CUDA when present, else the CPU."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(name)
 
 
 # --------------------------------------------------------------------------- environments
@@ -39,7 +41,6 @@ def make_env(
     max_episode_steps: int,
     *,
     seed: int | None = None,
-    batched_step: bool = True,
 ) -> SyncGymEnv:
     """``num_envs`` copies of a gymnasium env in one in-process vector env.
 
@@ -48,16 +49,13 @@ def make_env(
     DISABLED and TorchRL resets finished sub-envs itself. :class:`SyncGymEnv`
     gives what ``TransformedEnv(GymWrapper(venv), Compose(DoubleToFloat(),
     StepCounter(), RewardSum()))`` gives (float32 data, ``step_count``,
-    ``episode_reward``), at half its per-step cost.
+    ``episode_reward``) with one TensorDict per step.
 
     Args:
         name: gymnasium id, e.g. ``"Walker2d-v5"``.
         num_envs: number of sub-environments.
         max_episode_steps: horizon; episodes are truncated there.
         seed: seeds sub-env ``i`` with ``seed + i``.
-        batched_step: Walker2d-v5 stepped for all sub-envs at once
-            (:class:`walker2d_step.Walker2dBatchStep`: gymnasium's values, less Python);
-            no effect on other envs.
 
     Observation normalisation, when configured, lives in the models
     (:class:`normalization.RunningObsNorm`), not in the env.
@@ -72,31 +70,33 @@ def make_env(
         autoreset_mode=AutoresetMode.DISABLED,
         copy=False,  # SyncGymEnv copies the observations itself (as float32)
     )
-    env = SyncGymEnv(venv, batched_step=batched_step)
+    env = SyncGymEnv(venv)
     if seed is not None:
         env.set_seed(seed)
     return env
 
 
-def make_collector(env_cfg, collector_cfg, policy, *, total_frames: int, postproc, seed: int):
+def make_collector(
+    env_cfg, collector_cfg, policy, *, total_frames: int, postproc, seed: int, compile_policy=False
+):
     """A ``Collector`` over one vector env, or a ``MultiSyncCollector`` over
     ``collector.workers`` processes, each with its own ``env.num_envs`` vector env.
 
-    With several workers the policy runs in each worker on a copy;
-    ``update_policy_weights_()`` after each update carries the weights, the
-    gate's threshold and snapshot, and the normalisation statistics to them.
+    Collection runs on the CPU whatever device the policy lives on; after each
+    update ``collector.update_policy_weights_()`` carries the weights, the gate's
+    threshold and snapshot, the annealed std and the normalisation statistics to
+    the collector's copy of the policy (a no-op where that copy is the policy
+    itself: one process, one device).
     """
-    make = partial(
-        make_env,
-        env_cfg.name,
-        env_cfg.num_envs,
-        env_cfg.max_episode_steps,
-        batched_step=env_cfg.batched_step,
-    )
+    make = partial(make_env, env_cfg.name, env_cfg.num_envs, env_cfg.max_episode_steps)
     kwargs = {
         "frames_per_batch": collector_cfg.frames_per_batch,
         "total_frames": total_frames,
         "postproc": postproc,
+        "env_device": "cpu",
+        "policy_device": "cpu",
+        "storing_device": "cpu",
+        "compile_policy": compile_policy,
         "auto_register_policy_transforms": False,
     }
     workers = int(collector_cfg.workers)
@@ -107,26 +107,6 @@ def make_collector(env_cfg, collector_cfg, policy, *, total_frames: int, postpro
         collector = MultiSyncCollector([make] * workers, policy, num_sub_threads=1, **kwargs)
     collector.set_seed(seed)
     return collector
-
-
-def policy_sync(collector, policy) -> Callable[[], None]:
-    """What to call after each update so that the collector acts with the trainer's policy.
-
-    A ``MultiSyncCollector`` on CPU (TorchRL 0.14's default ``SharedMemWeightSyncScheme``)
-    moves the policy's parameters and buffers into shared memory and binds them as the workers'
-    own: every in-place change in the trainer (Adam's step, the gate's threshold and snapshot,
-    the normaliser's statistics, the annealed std) is already the workers', and
-    ``update_policy_weights_()`` would copy the shared buffers onto themselves and wait for
-    each worker's acknowledgement (~7 ms per call, `docs/performance.md`). For it this returns
-    a no-op; otherwise (one process, or a policy not in shared memory)
-    ``collector.update_policy_weights_``. ``tests/test_collection.py`` checks that the workers
-    follow the trainer's in-place changes without the call.
-    """
-    if isinstance(collector, MultiSyncCollector) and all(
-        t.is_shared() for t in TensorDict.from_module(policy).values(True, True)
-    ):
-        return lambda: None
-    return collector.update_policy_weights_
 
 
 # --------------------------------------------------------------------------- models
@@ -155,8 +135,11 @@ def _with_norm(obs_norm: nn.Module | None, *modules: nn.Module) -> nn.Sequential
     return nn.Sequential(*([obs_norm] if obs_norm is not None else []), *modules)
 
 
-def make_actor(policy_cfg, env, obs_norm: RunningObsNorm | None = None) -> ProbabilisticActor:
-    """Gaussian actor with the paper's annealed std or a learned state-independent std."""
+def make_actor(
+    policy_cfg, env, obs_norm: RunningObsNorm | None = None, device: torch.device | str = "cpu"
+) -> ProbabilisticActor:
+    """Gaussian actor with the paper's annealed std or a learned state-independent std (its
+    distribution's bounds on ``device``; move the actor there)."""
     obs_dim = env.observation_spec["observation"].shape[-1]
     action_spec = env.full_action_spec_unbatched["action"]
     act_dim = action_spec.shape[-1]
@@ -173,7 +156,10 @@ def make_actor(policy_cfg, env, obs_norm: RunningObsNorm | None = None) -> Proba
         scale = AddStateIndependentNormalScale(act_dim, init_value=float(policy_cfg.log_std_init))
     if policy_cfg.distribution == "tanh_normal":
         dist_class = TanhNormal
-        dist_kwargs = {"low": action_spec.space.low, "high": action_spec.space.high}
+        dist_kwargs = {
+            "low": action_spec.space.low.to(device),
+            "high": action_spec.space.high.to(device),
+        }
     else:
         dist_class, dist_kwargs = IndependentNormal, {}
     return ProbabilisticActor(
@@ -200,29 +186,29 @@ def make_critic(critic_cfg, env, obs_norm: RunningObsNorm | None = None) -> Valu
     return ValueOperator(_with_norm(obs_norm, net), in_keys=["observation"])
 
 
-def make_models(cfg, *, critic: bool = True):
+def make_models(cfg, *, critic: bool = True, device: torch.device | str = "cpu"):
     """``(actor, critic, obs_norm)`` of a run from its config (env, policy and critic groups),
-    in the trainer's order of construction; one env is made for its specs. ``critic`` is
-    ``None`` when not asked for, ``obs_norm`` (shared by both models) when not configured."""
+    in the trainer's order of construction, on ``device``; one env is made for its specs.
+    ``critic`` is ``None`` when not asked for, ``obs_norm`` (shared by both models) when not
+    configured."""
     spec_env = make_env(cfg.env.name, 1, cfg.env.max_episode_steps)
     try:
         obs_norm = make_obs_norm(spec_env) if cfg.env.normalize_obs else None
-        actor = make_actor(cfg.policy, spec_env, obs_norm)
+        actor = make_actor(cfg.policy, spec_env, obs_norm, device)
         value = make_critic(cfg.critic, spec_env, obs_norm) if critic else None
     finally:
         spec_env.close()
+    actor.to(device)  # obs_norm moves with it
+    if value is not None:
+        value.to(device)
     return actor, value, obs_norm
 
 
-def make_loss(loss_cfg, actor, critic, *, critic_term: bool = True):
-    """The configured on-policy loss, given the bare actor (never the gate).
-
-    ``critic_term=False``: without the value loss (critic coefficient 0), for a trainer whose
-    critic is trained elsewhere (:class:`critic_process.CriticProcess`); GAE still reads the
-    critic."""
+def make_loss(loss_cfg, actor, critic):
+    """The configured on-policy loss, given the bare actor (never the gate)."""
     name = loss_cfg.name
     # functional=False: the loss calls the modules themselves instead of swapping their
-    # parameters in at every call (same values, ~5 % faster per update; benchmarks/update.py)
+    # parameters in at every call (the same values)
     common = {"actor_network": actor, "critic_network": critic, "functional": False}
     entropy = {
         "entropy_bonus": float(loss_cfg.get("entropy_coeff", 0.0)) > 0,
@@ -231,23 +217,12 @@ def make_loss(loss_cfg, actor, critic, *, critic_term: bool = True):
     ppo = {
         **common,
         **entropy,
-        "critic_coeff": float(loss_cfg.get("critic_coeff", 0.0)) if critic_term else 0.0,
+        "critic_coeff": float(loss_cfg.get("critic_coeff", 0.0)),
         "loss_critic_type": "l2",
         "normalize_advantage": bool(loss_cfg.get("normalize_advantage", False)),
     }
     if name == "clip_ppo":
-        clip = float(loss_cfg.clip_epsilon)
-        fused = loss_cfg.get("fused", False)
-        if fused is not False:  # "auto" or true: the hand-fused pass, same terms and gradients
-            try:
-                # without ESS / max_ratio / mean_ratio: the recipe logs only its DIAGNOSTICS
-                # (kl_approx, clip_fraction, entropy), and they cost ~5 % of each epoch
-                return FusedClipPPOLoss(**ppo, clip_epsilon=clip, log_importance_stats=False)
-            except ValueError as err:
-                if fused is True:
-                    raise
-                print(f"loss.fused=auto: using ClipPPOLoss ({err})", file=sys.stderr)
-        return ClipPPOLoss(**ppo, clip_epsilon=clip)
+        return ClipPPOLoss(**ppo, clip_epsilon=float(loss_cfg.clip_epsilon))
     if name == "klpen_ppo":
         return KLPENPPOLoss(**ppo, dtarg=float(loss_cfg.dtarg), beta=float(loss_cfg.beta))
     if name == "a2c":

@@ -13,14 +13,12 @@ collector's postproc: PU of the batch, next threshold, snapshot of the policy)
 from __future__ import annotations
 
 import math
-import os
 import sys
 import time
 import traceback
 from pathlib import Path
 
 import hydra
-import pandas  # noqa: F401 - imported by tensordict at the first module call (note below)
 import torch
 from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
@@ -29,26 +27,17 @@ from torchrl.objectives.value import GAE
 from torchrl.record.loggers import get_logger
 from tqdm import tqdm
 
-# pandas: tensordict imports it at a process's first TensorDictModule call, in the trainer the
-# first GAE (~0.1 s inside the first update); imported above with the others instead.
-RECIPES = str(Path(__file__).resolve().parent)
-sys.path.insert(0, RECIPES)
-# Launcher workers (joblib, submitit) unpickle the helpers by module name: let them find them.
-os.environ["PYTHONPATH"] = os.pathsep.join(filter(None, [RECIPES, os.environ.get("PYTHONPATH")]))
-from config_checks import ConfigError, validate  # noqa: E402
-from critic_process import CriticProcess, CriticProcessError, wanted  # noqa: E402
-from epochs import epoch_orders, loss_and_gradients, loss_sum, minibatches  # noqa: E402
-from evaluation import Evaluator  # noqa: E402
-from factories import (  # noqa: E402
+from recipes.config_checks import ConfigError, validate
+from recipes.evaluation import Evaluator
+from recipes.factories import (
     make_collector,
     make_loss,
     make_models,
-    policy_sync,
+    resolve_device,
     scale_schedule,
 )
-from guards import NonFiniteError, require_finite  # noqa: E402
-from lean_optim import adam_step, clip_grad_norm_, zero_grad  # noqa: E402
-from run_io import (  # noqa: E402
+from recipes.guards import NonFiniteError, require_finite
+from recipes.run_io import (
     CheckpointError,
     CSVTable,
     check_compatible,
@@ -59,12 +48,22 @@ from run_io import (  # noqa: E402
     save_checkpoint,
     set_rng_state,
 )
-from torchrl_ue import FusedClipPPOLoss, ThresholdScheduler, UncertaintyGate  # noqa: E402
+from recipes.run_lock import LOCK_FILE, RunLock, RunLocked
+from torchrl_ue import ThresholdScheduler, UncertaintyGate
 
 CONFIGS = str(Path(__file__).resolve().parents[1] / "configs")
 CHECKPOINT = "checkpoint.pt"
 FAILED = "FAILED"
 DIAGNOSTICS = ("kl_approx", "clip_fraction", "entropy")
+
+
+def minibatches(flat, size: int):
+    """One epoch: the whole batch as it is when ``size`` covers it, else shuffled slices."""
+    if size >= flat.numel():
+        yield flat
+        return
+    for idx in torch.randperm(flat.numel(), device=flat.device).split(size):
+        yield flat[idx]
 
 
 class RunFailed(SystemExit):
@@ -75,9 +74,15 @@ class RunFailed(SystemExit):
         self.message = message
 
 
+class RunInUse(RunFailed):
+    """The exit of a start refused because another live process holds the run directory."""
+
+
 def fail(message, run_dir: Path, status: int = 2) -> None:
-    """One line on stderr and an exit status; removes the run dir if Hydra just made it empty."""
-    if run_dir.is_dir() and not any(run_dir.iterdir()):
+    """One line on stderr and an exit status; removes the run dir if Hydra just made it empty
+    (but for this process's lock file)."""
+    if run_dir.is_dir() and {p.name for p in run_dir.iterdir()} <= {LOCK_FILE}:
+        (run_dir / LOCK_FILE).unlink(missing_ok=True)
         run_dir.rmdir()
     print(message, file=sys.stderr)
     raise RunFailed(status, str(message))
@@ -90,9 +95,12 @@ def main(cfg: DictConfig) -> None:
         train(cfg, run_dir)
         return
     # In a sweep one failed run must not stop the others: it leaves a FAILED marker, which
-    # recipes/report.py lists, and the launcher moves on.
+    # recipes/report.py lists, and the launcher moves on. A run whose directory another live
+    # process holds is skipped: that process owns the directory, nothing is written there.
     try:
         train(cfg, run_dir)
+    except RunInUse:
+        print(f"run {run_dir} skipped: in use by another process", file=sys.stderr)
     except BaseException as err:  # noqa: BLE001 - SystemExit from fail() included
         if isinstance(err, SystemExit) and err.code in (0, None):
             return
@@ -101,22 +109,32 @@ def main(cfg: DictConfig) -> None:
         run_dir.mkdir(parents=True, exist_ok=True)
         detail = err.message if isinstance(err, RunFailed) else traceback.format_exc()
         (run_dir / FAILED).write_text(f"{detail}\n")
-        print(
-            f"run {run_dir} failed: {detail.strip().splitlines()[-1]}",
-            file=sys.stderr,
-        )
+        print(f"run {run_dir} failed: {detail.strip().splitlines()[-1]}", file=sys.stderr)
 
 
 def train(cfg: DictConfig, run_dir: Path) -> None:
     try:
         validate(cfg)
-        has_checkpoint = (run_dir / CHECKPOINT).exists()
-        if cfg.resume is False and has_checkpoint:
-            raise ConfigError("resume", False, f"{run_dir} already holds a run; pass resume=true")
-        if cfg.resume is True and not has_checkpoint:
-            raise ConfigError("resume", True, f"{run_dir} holds no {CHECKPOINT} to resume from")
     except ConfigError as err:
         fail(err, run_dir)
+    lock = RunLock(run_dir)
+    try:
+        lock.acquire()  # before anything in the run dir is read
+    except RunLocked as err:
+        print(err, file=sys.stderr)
+        raise RunInUse(2, str(err)) from None
+    try:
+        _train(cfg, run_dir)
+    finally:
+        lock.release()
+
+
+def _train(cfg: DictConfig, run_dir: Path) -> None:
+    has_checkpoint = (run_dir / CHECKPOINT).exists()
+    if cfg.resume is False and has_checkpoint:
+        fail(ConfigError("resume", False, f"{run_dir} already holds a run; pass resume=true"), run_dir)
+    if cfg.resume is True and not has_checkpoint:
+        fail(ConfigError("resume", True, f"{run_dir} holds no {CHECKPOINT} to resume from"), run_dir)
     if cfg.resume == "auto" and not has_checkpoint:
         horizons = [cfg.eval.max_steps, *cfg.eval.final_horizons]
         if finished_by_tables(run_dir, cfg.collector.total_frames, horizons):
@@ -127,56 +145,38 @@ def train(cfg: DictConfig, run_dir: Path) -> None:
         try:
             state = load_checkpoint(run_dir / CHECKPOINT)
             check_compatible(state.get("config", {}), OmegaConf.to_container(cfg, resolve=True))
-            written_apart = "critic_optim" in state
-            if written_apart != wanted(cfg):
-                raise CheckpointError(
-                    f"it was written with the critic's epochs {'in' if written_apart else 'not in'}"
-                    f" their own process; set optim.critic_process={str(written_apart).lower()}"
-                )
         except CheckpointError as err:
             fail(f"error: cannot resume from {run_dir / CHECKPOINT}: {err}", run_dir)
         if state["frames"] >= cfg.collector.total_frames:
             print(f"{run_dir}: already complete ({state['frames']} frames), nothing to do")
             return
     (run_dir / FAILED).unlink(missing_ok=True)  # a relaunched run starts with a clean slate
+    device = resolve_device(cfg.device)
     torch.set_num_threads(cfg.threads.train)
     torch.manual_seed(cfg.seed)
     OmegaConf.save(cfg, run_dir / "config.yaml", resolve=True)
 
     # ---- models, gate, loss -------------------------------------------------------------
-    actor, critic, obs_norm = make_models(cfg)  # obs_norm: shared, inside both models
+    actor, critic, obs_norm = make_models(cfg, device=device)  # obs_norm: shared, in both
     std_schedule = scale_schedule(actor)  # None when the std is learned
-    gate = UncertaintyGate(actor, eps=cfg.ue.eps)
+    gate = UncertaintyGate(actor, eps=cfg.ue.eps)  # tau and the snapshot on the actor's device
     scheduler = ThresholdScheduler(gate, uncertainty=cfg.ue.uncertainty)
-    # The critic's epochs in their own process (optim.critic_process): the trainer's loss then
-    # holds the actor's terms only, and the process the critic's (recipes/critic_process.py).
-    separate_critic = wanted(cfg)
-    # the loss gets the bare actor: the gate stays on the collector
-    loss_module = make_loss(cfg.loss, actor, critic, critic_term=not separate_critic)
+    loss_module = make_loss(cfg.loss, actor, critic)  # the bare actor: the gate stays on the collector
     advantage = GAE(
         gamma=cfg.advantage.gamma,
         lmbda=cfg.advantage.lmbda,
         value_network=critic,
         average_gae=False,
+        device=device,
     )
-    trained = actor.parameters() if separate_critic else loss_module.parameters()
-    optim = torch.optim.Adam(  # fused: one kernel for all parameters (~2x faster step on CPU)
-        trained, lr=cfg.optim.lr, eps=cfg.optim.adam_eps, fused=True
+    optim = torch.optim.Adam(
+        loss_module.parameters(), lr=cfg.optim.lr, eps=cfg.optim.adam_eps, fused=True
     )
+    # the update's forward; compiled on request (compile.loss), the same module underneath
+    loss_fn = torch.compile(loss_module, mode=cfg.compile.mode) if cfg.compile.loss else loss_module
     # Clipped per network: one global norm would let the critic's (unnormalised-return) gradient
     # shrink the actor's step.
-    clip_groups = [list(actor.parameters())]
-    if not separate_critic:
-        clip_groups.append(list(critic.parameters()))
-    critic_epochs = (
-        CriticProcess(cfg, critic, fused=isinstance(loss_module, FusedClipPPOLoss))
-        if separate_critic
-        else None
-    )
-    # the update's intra-op threads: one of them goes to the critic process when there is one
-    train_threads = max(1, cfg.threads.train - 1) if separate_critic else cfg.threads.train
-    epochs, minibatch_size = cfg.optim.epochs, cfg.optim.minibatch_size
-    max_grad_norm = float(cfg.optim.max_grad_norm)  # read once: DictConfig access is slow per epoch
+    clip_groups = [list(actor.parameters()), list(critic.parameters())]
 
     # ---- resume -------------------------------------------------------------------------
     frames, iteration, wall_before = 0, 0, 0.0
@@ -194,11 +194,7 @@ def train(cfg: DictConfig, run_dir: Path) -> None:
             loss_module.load_state_dict(state["loss"])
             scheduler.load_state_dict(state["scheduler"])
             optim.load_state_dict(state["optim"])
-            if critic_epochs is not None:
-                critic_epochs.load_optimizer_state(state["critic_optim"])
         except (KeyError, RuntimeError, ValueError) as err:
-            if critic_epochs is not None:  # a sweep goes on in this process: do not leave it
-                critic_epochs.close()
             fail(f"error: cannot resume from {run_dir / CHECKPOINT}: {err}", run_dir)
         frames, iteration, wall_before = state["frames"], state["iteration"], state["wall_time"]
         next_eval, next_ckpt = state["next_eval"], state["next_ckpt"]
@@ -231,10 +227,8 @@ def train(cfg: DictConfig, run_dir: Path) -> None:
         total_frames=total - frames,
         postproc=guarded_schedule,
         seed=cfg.seed + iteration,  # a resumed run does not replay the same env seeds
+        compile_policy={"mode": cfg.compile.mode} if cfg.compile.policy else False,
     )
-    # after each update: weights, tau, snapshot, statistics to the workers (a no-op where they
-    # share the trainer's memory)
-    sync_policy = policy_sync(collector, gate)
 
     def checkpoint() -> None:
         save_checkpoint(
@@ -250,11 +244,6 @@ def train(cfg: DictConfig, run_dir: Path) -> None:
                 "loss": loss_module.state_dict(),
                 "scheduler": scheduler.state_dict(),
                 "optim": optim.state_dict(),
-                **(
-                    {"critic_optim": critic_epochs.optimizer_state()}
-                    if critic_epochs is not None
-                    else {}
-                ),
                 "rng": rng_state(),
                 "config": OmegaConf.to_container(cfg, resolve=True),
             },
@@ -264,7 +253,7 @@ def train(cfg: DictConfig, run_dir: Path) -> None:
     test_episodes = Evaluator(cfg, seed=cfg.seed + 1_000_003)
 
     def run_evaluation(horizon: int) -> None:
-        returns = test_episodes(gate, actor, horizon)  # the gate is transparent here
+        returns = test_episodes(actor, horizon)  # deterministic: the gate is not involved
         row = {
             "frames": frames,
             "test_return_mean": returns.mean().item(),
@@ -282,17 +271,16 @@ def train(cfg: DictConfig, run_dir: Path) -> None:
 
     # ---- training loop ------------------------------------------------------------------
     bar = tqdm(total=total, initial=frames, unit="frames", dynamic_ncols=True)
+    start = time.perf_counter()
+    tick = resumed = start  # resumed: when the loop went back to the collector
     try:
-        if critic_epochs is not None:  # its start-up is set-up, as the collector workers' is:
-            critic_epochs.wait_ready()  # the first update would otherwise wait for it
-        start = time.perf_counter()
-        tick = resumed = start  # resumed: when the loop went back to the collector
         torch.set_num_threads(cfg.threads.collect)
         for data in collector:
             collected = time.perf_counter()
-            torch.set_num_threads(train_threads)
+            torch.set_num_threads(cfg.threads.train)
             iteration += 1
             frames += data.numel()
+            data = data.to(device)
             done = data["next", "done"].squeeze(-1)
             episode_returns = data["next", "episode_reward"].squeeze(-1)[done]
 
@@ -303,35 +291,30 @@ def train(cfg: DictConfig, run_dir: Path) -> None:
             with torch.no_grad():
                 advantage(data)
             flat = data.reshape(-1)
-            orders = epoch_orders(flat.numel(), epochs, minibatch_size)
-            if critic_epochs is not None:  # the critic's epochs start in the other process
-                critic_epochs.start(flat, orders, lr=optim.param_groups[0]["lr"])
-            logged: dict[str, list[torch.Tensor]] = {}  # read once after the epochs
+            logged: dict[str, list[torch.Tensor]] = {}  # read once, after the epochs
             steps = 0
-            for order in orders:
-                for batch in minibatches(flat, minibatch_size, order):
-                    zero_grad(optim)  # optim.zero_grad(), lighter
-                    terms = loss_and_gradients(loss_module, batch)  # gradients in .grad
-                    require_finite(iteration, "loss", loss_sum(terms))  # before the step
+            for _ in range(cfg.optim.epochs):
+                for batch in minibatches(flat, cfg.optim.minibatch_size):
+                    terms = loss_fn(batch)
+                    loss = sum(v for k, v in terms.items() if k.startswith("loss_"))
+                    require_finite(iteration, "loss", loss.detach())
+                    optim.zero_grad()
+                    loss.backward()
                     for params in clip_groups:
-                        clip_grad_norm_(params, max_grad_norm)
-                    adam_step(optim)  # optim.step(), lighter
+                        torch.nn.utils.clip_grad_norm_(params, cfg.optim.max_grad_norm)
+                    optim.step()
                     for key, value in terms.items():
                         if key.startswith("loss_") or key in DIAGNOSTICS:
-                            logged.setdefault(key, []).append(value.mean() if value.ndim else value)
+                            logged.setdefault(key, []).append(value.detach().mean())
                     steps += 1
-            # summed in step order, as floats: the same sums as reading each step's value
-            sums = {key: sum(torch.stack(v).tolist()) for key, v in logged.items()}
-            if critic_epochs is not None:
-                for value in critic_epochs.wait():  # the critic's loss at each step
-                    require_finite(iteration, "critic loss", torch.tensor(value))
-                    sums["loss_critic"] = sums.get("loss_critic", 0.0) + value
+            sums = {key: torch.stack(v).sum().item() for key, v in logged.items()}
             updated = time.perf_counter()
             if std_schedule is not None:
                 std_schedule.step(data.numel())
             if obs_norm is not None:  # after the epochs: the loss saw the batch's own statistics
                 obs_norm.update_(data["observation"])
-            sync_policy()
+            # weights, tau, snapshot, std and statistics to the collector's copy of the policy
+            collector.update_policy_weights_()
 
             now = time.perf_counter()
             stats = scheduler.stats
@@ -351,7 +334,7 @@ def train(cfg: DictConfig, run_dir: Path) -> None:
                 "lr": optim.param_groups[0]["lr"],
                 "fps": data.numel() / (now - tick),
                 # seconds of this iteration in collection (with the postproc), in GAE +
-                # epochs, and in the rest (statistics, weights to the workers)
+                # epochs, and in the rest (statistics, weights to the collector)
                 "time_collect": collected - resumed,
                 "time_update": updated - collected,
                 "time_sync": now - updated,
@@ -384,14 +367,10 @@ def train(cfg: DictConfig, run_dir: Path) -> None:
             resumed = time.perf_counter()
     except NonFiniteError as err:
         fail(err, run_dir, status=3)
-    except CriticProcessError as err:
-        fail(f"error: iteration {iteration}: {err}", run_dir, status=1)
     finally:
         bar.close()
         collector.shutdown()
         test_episodes.close()
-        if critic_epochs is not None:
-            critic_epochs.close()
 
 
 if __name__ == "__main__":

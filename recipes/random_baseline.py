@@ -6,14 +6,11 @@ python recipes/random_baseline.py --env Walker2d-v5 --episodes 100 --max-steps 2
 from __future__ import annotations
 
 import argparse
-import sys
-from pathlib import Path
 
 import torch
 from torchrl.envs.utils import RandomPolicy
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from factories import evaluate, make_env  # noqa: E402
+from recipes.factories import evaluate, make_env
 
 
 def main(argv: list[str] | None = None) -> None:

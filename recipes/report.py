@@ -27,8 +27,7 @@ import pandas as pd  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 from scipy import stats as sps  # noqa: E402
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import stats  # noqa: E402
+from recipes import stats  # noqa: E402
 
 # The paper's orderings (Sec. 5): chains of (U, relation, U); 1.0 is PPO.
 TEST_CLAIM = [
@@ -46,7 +45,7 @@ TRAIN_CLAIM = [
     (0.99, ">=", 0.8),
 ]
 SMOOTH = 10  # iterations in the rolling mean of training curves
-SKIP_PU = 2  # iterations 0 and 1 run at tau = 0 by construction (DESIGN rule 6)
+SKIP_PU = 2  # iterations 0 and 1 run at tau = 0 by construction (docs/algorithm.md, rule 6)
 
 
 @dataclass

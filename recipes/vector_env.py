@@ -1,12 +1,12 @@
 """A gymnasium vector env as one TorchRL env, with float32 data, a step count and episode returns.
 
-The recipe's environment used to be ``TransformedEnv(GymWrapper(SyncVectorEnv(...,
-autoreset_mode=DISABLED)), Compose(DoubleToFloat(), StepCounter(), RewardSum()))``. That stack
-costs ~1 ms per vector step of 16 Walker2d envs on top of gymnasium (the wrapper's readers,
-three transforms each stepping and resetting a TensorDict, the partial-reset bookkeeping), next
-to ~1.6 ms of MuJoCo physics (`docs/performance.md`). :class:`SyncGymEnv` does the same in one
-place: the same keys, specs, values and seeding (`tests/test_vector_env.py` compares every key
-of a long rollout with partial resets, bit for bit), at about half that overhead.
+:class:`SyncGymEnv` is an ``EnvBase`` that implements only ``_step``, ``_reset``,
+``_set_seed`` and the specs; stepping, ``step_mdp`` and partial resets are ``EnvBase``'s own.
+It gives what ``TransformedEnv(GymWrapper(SyncVectorEnv(..., autoreset_mode=DISABLED)),
+Compose(DoubleToFloat(), StepCounter(), RewardSum()))`` gives (the same keys, specs, values and
+seeding; ``tests/test_vector_env.py`` compares a long rollout with partial resets bit for bit)
+with one TensorDict per step instead of one per transform (`docs/performance.md` has the
+measured difference).
 """
 
 from __future__ import annotations
@@ -19,8 +19,6 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
-
-from walker2d_step import Walker2dBatchStep
 
 _MAX_STEPS = torch.iinfo(torch.int64).max
 
@@ -46,7 +44,7 @@ def non_box_spaces(observation_space: spaces.Space, action_space: spaces.Space) 
 class DropInfo(gym.Wrapper):
     """A sub-env whose ``info`` is always ``{}``: ``SyncVectorEnv`` merges the sub-envs' info
     dicts at every step (Walker2d's reward terms and positions), which :class:`SyncGymEnv`
-    never reads; ~110 µs per step of 16 Walker2d envs (`docs/performance.md`)."""
+    never reads."""
 
     def step(self, action):
         obs, reward, terminated, truncated, _ = self.env.step(action)
@@ -54,32 +52,6 @@ class DropInfo(gym.Wrapper):
 
     def reset(self, **kwargs):
         return self.env.reset(**kwargs)[0], {}
-
-
-def _merge_reset(root: dict, fresh: TensorDictBase, reset: torch.Tensor) -> dict:
-    """``root`` with the rows in ``reset`` taken from ``fresh`` where it has the key and zeroed
-    where it has not: ``TensorDict.where(~reset, other=fresh, pad=0)``, one op per entry, new
-    tensors (the old ones are the stored step's)."""
-    keep = ~reset
-    masks: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}  # per ndim: (keep, reset)
-
-    def shaped(ndim: int):
-        if ndim not in masks:
-            shape = (reset.shape[0],) + (1,) * (ndim - 1)
-            masks[ndim] = keep.reshape(shape), reset.reshape(shape)
-        return masks[ndim]
-
-    out = {}
-    for key, value in root.items():
-        if isinstance(value, TensorDictBase):  # a nested tensordict fresh never holds
-            out[key] = value.apply(lambda x: x.masked_fill(shaped(x.ndim)[1], 0))
-            continue
-        kept, zeroed = shaped(value.ndim)
-        other = fresh.get(key, None)
-        out[key] = (
-            value.masked_fill(zeroed, 0) if other is None else torch.where(kept, value, other)
-        )
-    return out
 
 
 class SyncGymEnv(EnvBase):
@@ -97,10 +69,6 @@ class SyncGymEnv(EnvBase):
         venv: a ``SyncVectorEnv`` with ``autoreset_mode=AutoresetMode.DISABLED`` and ``Box``
             observation and action spaces (``copy=False`` spares it a copy of the observations:
             they are always copied here).
-        batched_step: step sub-envs that are all gymnasium's Walker2d-v5 with
-            :class:`walker2d_step.Walker2dBatchStep` (the same values as their own ``step``, at
-            a fraction of its Python cost) instead of ``venv.step``; ignored for other envs.
-            Defaults to ``True``.
 
     Examples:
         >>> import gymnasium as gym
@@ -114,7 +82,7 @@ class SyncGymEnv(EnvBase):
         (torch.Size([2, 3, 1]), [[3], [3]])
     """
 
-    def __init__(self, venv: SyncVectorEnv, *, batched_step: bool = True) -> None:
+    def __init__(self, venv: SyncVectorEnv) -> None:
         if getattr(venv, "autoreset_mode", None) != AutoresetMode.DISABLED:
             raise ValueError(
                 "SyncGymEnv needs SyncVectorEnv(..., autoreset_mode=AutoresetMode.DISABLED): "
@@ -128,9 +96,6 @@ class SyncGymEnv(EnvBase):
         n = venv.num_envs
         super().__init__(batch_size=torch.Size([n]))
         self.venv = venv
-        self.batched_step = (
-            Walker2dBatchStep.for_venv(venv, transparent=(DropInfo,)) if batched_step else None
-        )
         column = (n, 1)
         self.observation_spec = Composite(
             observation=_box_spec(obs_space, n),
@@ -151,23 +116,15 @@ class SyncGymEnv(EnvBase):
             episode_reward=self.observation_spec["episode_reward"].clone(),
             shape=(n,),
         )
-        # EnvBase's step_mdp for these specs: what the next root takes from "next" (the
-        # observation spec's keys, then the done spec's, in spec order) and what it leaves out
-        done_keys = list(self.done_spec.keys())
-        self._from_next = (*self.observation_spec.keys(), *done_keys)
-        self._not_carried = frozenset({"next", *self.reset_keys, *self.reward_keys, *done_keys})
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get("action").detach().cpu().numpy()
-        if self.batched_step is not None:
-            obs, reward, terminated, truncated = self.batched_step(action)
-        else:
-            obs, reward, terminated, truncated, _ = self.venv.step(action)
+        obs, reward, terminated, truncated, _ = self.venv.step(action)
         # the casts and the done column in numpy (the same values as torch's casts, at a
         # fraction of the per-op cost on arrays of 16), one torch.from_numpy each
         column = (self.batch_size[0], 1)
         reward = torch.from_numpy(np.asarray(reward, dtype=np.float32).reshape(column))
-        return TensorDict._new_unsafe(
+        return TensorDict(
             {
                 "observation": torch.from_numpy(obs.astype(np.float32)),  # a copy, always
                 "reward": reward,
@@ -182,16 +139,12 @@ class SyncGymEnv(EnvBase):
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         reset = None if tensordict is None else tensordict.get("_reset", None)
-        mask = None
         if reset is not None:  # a partial reset: the sub-envs marked, the others as they are
-            mask = reset.reshape(-1).numpy()
-            kwargs.setdefault("options", {})["reset_mask"] = mask
+            kwargs.setdefault("options", {})["reset_mask"] = reset.reshape(-1).numpy()
         obs, _ = self.venv.reset(**kwargs)
-        if self.batched_step is not None:
-            self.batched_step.reset(mask)
         n = self.batch_size[0]
         zeros = torch.zeros((n, 1), dtype=torch.bool)
-        return TensorDict._new_unsafe(
+        return TensorDict(
             {
                 "observation": torch.from_numpy(obs.astype(np.float32)),  # a copy, always
                 "step_count": torch.zeros((n, 1), dtype=torch.int64),
@@ -202,53 +155,6 @@ class SyncGymEnv(EnvBase):
             },
             batch_size=self.batch_size,
         )
-
-    def step_and_maybe_reset(
-        self, tensordict: TensorDictBase
-    ) -> tuple[TensorDictBase, TensorDictBase]:
-        """:meth:`EnvBase.step_and_maybe_reset <torchrl.envs.EnvBase.step_and_maybe_reset>` in
-        one pass over this env's fixed keys: the same two tensordicts, bit for bit
-        (`tests/test_vector_env.py` compares them with EnvBase's at every step).
-
-        The input gets its ``"next"``; the next root carries the input's other entries (a
-        nested tensordict as a shallow copy), then the observations, the state and the done
-        flags of ``"next"``; in the sub-envs that are done these come from a reset, and the
-        other carried entries are zeroed there (``pad=0``), as ``EnvBase`` has it. EnvBase's
-        generic path spends ~0.1 ms per step of 16 envs and ~0.3 ms more per partial reset on
-        key bookkeeping (`docs/performance.md`). Whatever this does not cover (partial steps, a
-        preset ``"next"``, another device, type checks, step-MDP hooks, a compiled step) goes
-        through ``EnvBase``'s.
-        """
-        if (
-            type(tensordict) is not TensorDict
-            or tensordict.batch_size != self.batch_size
-            or tensordict.device != self.device
-            or "next" in tensordict.keys()
-            or "_step" in tensordict.keys()
-            or self.run_type_checks
-            or self._post_step_mdp_hooks is not None
-            or self.__dict__.get("_compiled_step_and_maybe_reset") is not None
-        ):
-            return super().step_and_maybe_reset(tensordict)
-        following = self._step(tensordict)
-        tensordict.set("next", following)
-        root = {
-            key: value.copy() if isinstance(value, TensorDictBase) else value
-            for key, value in tensordict.items()
-            if key not in self._not_carried
-        }
-        for key in self._from_next:
-            root[key] = following.get(key)
-        done = following.get("done")
-        if done.any():
-            fresh = self._reset(
-                TensorDict._new_unsafe({"_reset": done}, batch_size=self.batch_size)
-            )
-            if done.all():
-                root.update(fresh.items())
-            else:
-                root = _merge_reset(root, fresh, done.reshape(-1))
-        return tensordict, TensorDict._new_unsafe(root, batch_size=self.batch_size)
 
     def _set_seed(self, seed: int | None) -> None:
         # as GymWrapper: a full reset seeding sub-env i with seed + i

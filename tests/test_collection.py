@@ -14,7 +14,7 @@ from torchrl_ue import ThresholdScheduler, UncertaintyGate
 
 
 def expected_tau(ratios: torch.Tensor, uncertainty: str) -> float:
-    """DESIGN rule 4, computed independently with exact fractions and a full sort."""
+    """docs/algorithm.md rule 4, computed independently with exact fractions and a full sort."""
     r = sorted(ratios.reshape(-1).tolist())
     n = int((1 - Fraction(uncertainty)) * len(r))
     if n == 0:

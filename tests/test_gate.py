@@ -186,59 +186,53 @@ def test_gradients_flow_through_sampled_actions():
     assert all(q.grad is None for q in gate.prev_actor.parameters())
 
 
-@pytest.mark.parametrize("annealed", [False, True])
-def test_raw_tensor_path_for_independent_normal_equals_the_generic_path(annealed):
-    # an IndependentNormal actor: the gate reads loc and runs the snapshot on raw tensors
-    fast = moved_gate("independent_normal", annealed_scale=annealed)
-    generic = moved_gate("independent_normal", annealed_scale=annealed)
-    generic.load_state_dict(fast.state_dict())
-    generic._head = generic._prev_head = None  # what every other distribution takes
-    generic._raw_sample = False
-    assert fast._head is not None and moved_gate("tanh_normal")._head is None
-    assert fast._raw_sample and not moved_gate("tanh_normal")._raw_sample
+def _check_gated(gate, td, out):
+    """What the gate's output must satisfy whatever the RNG: exploiters take the deterministic
+    action with its density, explorers keep a sample with the density of that sample."""
+    dist = gate.actor.get_dist(td.clone())
+    mean = deterministic_action(dist)
+    expected_ratio = action_distance_ratio(mean, gate.previous_action(td), gate.eps)
+    torch.testing.assert_close(out["ue_ratio"], expected_ratio, rtol=1e-6, atol=1e-6)
+    explore = out["ue_explore"]
+    assert torch.equal(explore, out["ue_ratio"] >= gate.tau)
+    torch.testing.assert_close(out["action"][~explore], mean[~explore], rtol=0, atol=1e-6)
+    torch.testing.assert_close(
+        out["action_log_prob"], dist.log_prob(out["action"]), rtol=1e-4, atol=1e-4
+    )
+
+
+@pytest.mark.parametrize("distribution", ["independent_normal", "tanh_normal"])
+def test_gate_works_under_torch_compile(distribution):
+    gate = moved_gate(distribution, annealed_scale=distribution == "independent_normal")
     td = obs_td(batch=(64,))
     with set_exploration_type(RANDOM):
-        ratio = fast(td.clone())["ue_ratio"]
-        for gate in (fast, generic):
-            gate.tau.fill_(ratio.median())
-        torch.manual_seed(3)
-        a = fast(td.clone())
-        torch.manual_seed(3)
-        b = generic(td.clone())
-    assert 0 < a["ue_explore"].sum() < 64
-    for key in ("action", "action_log_prob", "ue_ratio", "ue_explore", "loc", "scale"):
-        torch.testing.assert_close(a[key], b[key], rtol=0, atol=1e-6, msg=key)
-    # the raw sampling is the actor's own, draw for draw: bitwise where the state explores
-    fast.tau.zero_()
-    torch.manual_seed(4)
-    a = fast(td.clone())
-    torch.manual_seed(4)
-    with set_exploration_type(RANDOM):
-        b = fast.actor(td.clone())
-    for key in ("action", "action_log_prob", "loc", "scale"):
-        assert torch.equal(a[key], b[key]), key
+        gate.tau.fill_(gate(td.clone())["ue_ratio"].median())
+        compiled = torch.compile(gate)
+        out = compiled(td.clone())
+    assert 0 < out["ue_explore"].sum() < 64
+    _check_gated(gate, td, out)
+    with set_exploration_type(ExplorationType.DETERMINISTIC):  # transparent there too
+        torch.testing.assert_close(
+            compiled(td.clone())["action"], gate.actor(td.clone())["action"], rtol=0, atol=1e-6
+        )
 
 
-def test_raw_path_runs_the_heads_leaf_by_leaf_and_respects_hooks():
-    gate = moved_gate("independent_normal", annealed_scale=True)
-    leaves, modules = gate._head_chain
-    assert [type(m).__name__ for m in leaves][:3] == ["Linear", "Tanh", "Linear"]
-    assert gate._prev_chain[0][0] is not leaves[0]  # the snapshot's own modules
-    td = obs_td(batch=(8,))
-    calls = []
-    handle = leaves[0].register_forward_hook(lambda m, i, o: calls.append(1) or o * 0)
-    try:
-        with set_exploration_type(RANDOM):
-            torch.manual_seed(5)
-            a = gate(td.clone())
-            torch.manual_seed(5)
-            b = gate.actor(td.clone())
-    finally:
-        handle.remove()
-    assert len(calls) == 2  # the hook ran, and changed the output, in both calls
-    for key in ("action", "action_log_prob", "loc", "scale"):
-        assert torch.equal(a[key], b[key]), key
+def _devices():
+    cuda = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+    return ["cpu", pytest.param("cuda", marks=cuda)]
+
+
+@pytest.mark.parametrize("device", _devices())
+def test_tau_and_snapshot_live_on_the_actors_device(device):
+    gate = moved_gate("tanh_normal").to(device)
+    assert gate.tau.device.type == device
+    assert all(p.device.type == device for p in gate.prev_actor.parameters())
+    td = obs_td(batch=(32,)).to(device)
     with set_exploration_type(RANDOM):
-        torch.manual_seed(5)
-        c = gate(td.clone())
-    assert not torch.equal(a["loc"], c["loc"])  # no hook: the network's own output again
+        gate.tau.fill_(gate(td.clone())["ue_ratio"].median())
+        out = gate(td.clone())
+    assert out["action"].device.type == device and 0 < out["ue_explore"].sum() < 32
+    _check_gated(gate, td, out)
+    gate.snapshot_()
+    with set_exploration_type(RANDOM):
+        assert gate(td.clone())["ue_ratio"].eq(0).all()

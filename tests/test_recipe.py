@@ -42,7 +42,7 @@ def test_smoke_run_writes_all_outputs(tmp_path, loss):
         assert all(math.isfinite(float(row[c])) for c in loss_columns)
         assert float(row["uncertainty"]) == 0.96
         assert 0.0 <= float(row["posterior_uncertainty"]) <= 1.0
-    # DESIGN rule 6: batch 0 is plain PPO, the gate engages from the second threshold on
+    # docs/algorithm.md rule 6: batch 0 is plain PPO, the gate engages from the second threshold on
     assert float(metrics[0]["tau"]) == 0.0 and float(metrics[0]["posterior_uncertainty"]) == 1.0
     assert float(metrics[2]["tau"]) > 0.0
     assert float(metrics[1]["next_tau"]) == float(metrics[2]["tau"])

@@ -4,21 +4,15 @@
 - :class:`ThresholdScheduler`: the collector ``postproc`` that sets the next threshold.
 - :class:`AnnealedNormalScale`: the paper's linearly annealed, non-learned exploration std.
 - :mod:`torchrl_ue.functional`: the formulas (ratio, threshold, posterior uncertainty).
-- :class:`FusedClipPPOLoss`: ``ClipPPOLoss`` with a hand-written forward and backward (MLP models).
-- :class:`FastTanh`: ``nn.Tanh`` through the faster of two CPU kernels (measured per process).
 """
 
 from torchrl_ue import functional
-from torchrl_ue.activations import FastTanh
-from torchrl_ue.fused_loss import FusedClipPPOLoss
 from torchrl_ue.gate import UncertaintyGate
 from torchrl_ue.scale import AnnealedNormalScale
 from torchrl_ue.scheduler import ThresholdScheduler
 
 __all__ = [
     "AnnealedNormalScale",
-    "FastTanh",
-    "FusedClipPPOLoss",
     "ThresholdScheduler",
     "UncertaintyGate",
     "functional",

@@ -63,7 +63,8 @@ def action_distance_ratio(
     return distance / norm.clamp_min(eps)
 
 
-def _check_uncertainty(uncertainty: float) -> float:
+def check_uncertainty(uncertainty: float) -> float:
+    """``uncertainty`` as a float, or a ValueError unless it is a number in ``[0, 1]``."""
     try:
         u = float(uncertainty)
     except (TypeError, ValueError):
@@ -94,7 +95,7 @@ def num_exploited(uncertainty: float, length: int) -> int:
         >>> num_exploited(1.0, 2048)
         0
     """
-    u = _check_uncertainty(uncertainty)
+    u = check_uncertainty(uncertainty)
     if length < 0:
         raise ValueError(f"length must be non-negative, got {length}.")
     return math.floor((1 - Decimal(repr(u))) * length)
@@ -133,7 +134,7 @@ def exploration_threshold(ratios: torch.Tensor, uncertainty: float) -> torch.Ten
         >>> exploration_threshold(r, 0.0)
         tensor(inf)
     """
-    u = _check_uncertainty(uncertainty)
+    u = check_uncertainty(uncertainty)
     if ratios.numel() == 0:
         raise ValueError("ratios is empty: cannot rank an empty batch.")
     flat = ratios.detach().reshape(-1)

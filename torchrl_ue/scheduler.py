@@ -9,7 +9,7 @@ from tensordict import TensorDictBase
 from torchrl.envs.transforms import Transform
 
 from torchrl_ue.functional import (
-    _check_uncertainty,
+    check_uncertainty,
     exploration_threshold,
     posterior_uncertainty,
 )
@@ -92,7 +92,7 @@ class ThresholdScheduler(Transform):
         if not isinstance(gate, UncertaintyGate):
             raise TypeError(f"gate must be an UncertaintyGate, got {type(gate).__name__}.")
         if not callable(uncertainty):
-            _check_uncertainty(uncertainty)
+            check_uncertainty(uncertainty)
         for q in quantiles:
             if not 0.0 <= float(q) <= 1.0:
                 raise ValueError(f"quantiles must lie in [0, 1], got {q}.")
@@ -113,7 +113,7 @@ class ThresholdScheduler(Transform):
         """The ratio uncertainty level :math:`U_k` for batch ``k``, validated."""
         u = self.uncertainty(k) if callable(self.uncertainty) else self.uncertainty
         try:
-            return _check_uncertainty(u)
+            return check_uncertainty(u)
         except ValueError as err:
             raise ValueError(f"batch {k}: {err}") from None
 
@@ -150,7 +150,7 @@ class ThresholdScheduler(Transform):
         explore = tensordict.get(gate.explore_key, None)
         if explore is not None:
             stats["explore_fraction"] = explore.float().mean().item()
-        values = torch.quantile(ratios, torch.tensor(self.quantiles))
+        values = torch.quantile(ratios, torch.tensor(self.quantiles, device=ratios.device))
         for q, v in zip(self.quantiles, values.tolist()):
             stats["ratio_median" if q == 0.5 else f"ratio_q{round(100 * q):d}"] = v
         self.stats = stats

@@ -10,7 +10,6 @@ collector:
 optim:
   epochs: 2
   minibatch_size: 128
-  critic_process: false   # a second process costs seconds of start-up, more than these updates
 eval:
   episodes: 2
   max_steps: 64

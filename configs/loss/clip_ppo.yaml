@@ -3,4 +3,3 @@ clip_epsilon: 0.2
 critic_coeff: 0.5
 entropy_coeff: 0.0
 normalize_advantage: true
-fused: auto   # FusedClipPPOLoss (hand-written forward/backward, same values) where the models allow
