@@ -82,6 +82,7 @@ def gate_forward(frames: int, n_envs: int, horizon: int, seed: int = 0) -> dict:
 
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
     from factories import make_actor, make_env, make_obs_norm
+
     from torchrl_ue import UncertaintyGate
 
     torch.set_num_threads(1)

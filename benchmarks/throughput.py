@@ -168,7 +168,6 @@ def contender(which: str, frames: int, n_envs: int, seed: int = 0) -> tuple[floa
 def machine() -> str:
     sys.path.insert(0, str(ROOT / "recipes"))
     import torch
-
     from run_io import cpu_model
 
     return (

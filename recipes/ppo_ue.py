@@ -132,9 +132,14 @@ def train(cfg: DictConfig, run_dir: Path) -> None:
 def _train(cfg: DictConfig, run_dir: Path) -> None:
     has_checkpoint = (run_dir / CHECKPOINT).exists()
     if cfg.resume is False and has_checkpoint:
-        fail(ConfigError("resume", False, f"{run_dir} already holds a run; pass resume=true"), run_dir)
+        fail(
+            ConfigError("resume", False, f"{run_dir} already holds a run; pass resume=true"),
+            run_dir,
+        )
     if cfg.resume is True and not has_checkpoint:
-        fail(ConfigError("resume", True, f"{run_dir} holds no {CHECKPOINT} to resume from"), run_dir)
+        fail(
+            ConfigError("resume", True, f"{run_dir} holds no {CHECKPOINT} to resume from"), run_dir
+        )
     if cfg.resume == "auto" and not has_checkpoint:
         horizons = [cfg.eval.max_steps, *cfg.eval.final_horizons]
         if finished_by_tables(run_dir, cfg.collector.total_frames, horizons):
@@ -161,7 +166,9 @@ def _train(cfg: DictConfig, run_dir: Path) -> None:
     std_schedule = scale_schedule(actor)  # None when the std is learned
     gate = UncertaintyGate(actor, eps=cfg.ue.eps)  # tau and the snapshot on the actor's device
     scheduler = ThresholdScheduler(gate, uncertainty=cfg.ue.uncertainty)
-    loss_module = make_loss(cfg.loss, actor, critic)  # the bare actor: the gate stays on the collector
+    loss_module = make_loss(
+        cfg.loss, actor, critic
+    )  # the bare actor: the gate stays on the collector
     advantage = GAE(
         gamma=cfg.advantage.gamma,
         lmbda=cfg.advantage.lmbda,

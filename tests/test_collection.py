@@ -103,50 +103,6 @@ def test_multisync_collector_carries_tau_and_snapshot_to_workers():
     assert any(0.0 < f < 1.0 for f in fractions[2:])  # only if tau reached the workers
 
 
-def test_multisync_workers_follow_in_place_changes_without_a_weight_update():
-    """What recipes/factories.policy_sync relies on: the workers' policy is the trainer's shared
-    memory, so in-place changes (the optimiser's, tau, the snapshot) reach them uncalled."""
-    import sys
-    from pathlib import Path
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
-    from factories import policy_sync
-
-    torch.manual_seed(0)
-    gate = pendulum_gate()
-    sched = ThresholdScheduler(gate, uncertainty=0.5)
-    collector = two_worker_collector(gate, sched, total_frames=400)
-    sync = policy_sync(collector, gate)
-    assert sync is not collector.update_policy_weights_  # shared: nothing to send
-    tau_k, fractions = 0.0, []
-    try:
-        for k, data in enumerate(collector):
-            ratios, explore = data["ue_ratio"], data["ue_explore"]
-            assert torch.equal(explore, ratios >= tau_k)  # the trainer's tau_k
-            if k == 0:
-                assert ratios.eq(0).all()
-            else:
-                assert (ratios > 0).any()  # the workers hold the perturbed theta_k
-            if k == 3:  # a threshold no ratio reaches: every state exploits
-                gate.tau.fill_(float("inf"))
-            fractions.append(explore.float().mean().item())
-            tau_k = gate.tau.item()
-            perturb_(gate.actor, 0.05, seed=k)
-            sync()
-    finally:
-        collector.shutdown()
-    assert any(0.0 < f < 1.0 for f in fractions[2:4]) and fractions[4] == 0.0
-    # a single-process collector holds the policy itself: its own update is returned
-    single = Collector(
-        make_pendulum_env, gate, frames_per_batch=8, total_frames=8,
-        auto_register_policy_transforms=False,
-    )  # fmt: skip
-    try:
-        assert policy_sync(single, gate) == single.update_policy_weights_
-    finally:
-        single.shutdown()
-
-
 def make_loss(name, actor, critic):
     if name == "clip_ppo":
         return ClipPPOLoss(actor_network=actor, critic_network=critic)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pytest
+import torch
 
 from tests.recipe_helpers import recipe_module, run_in_process, run_recipe  # noqa: F401
 
@@ -45,24 +46,16 @@ BAD_CONFIGS = [
     (["advantage.gamma=1.5"], "advantage.gamma=1.5"),
     (["policy.std=fixed"], "policy.std='fixed' is invalid: one of scheduled, learned"),
     (["loss.clip_epsilon=0"], "loss.clip_epsilon=0"),
-    (["loss.fused=maybe"], "loss.fused='maybe' is invalid: auto, true or false"),
-    (
-        ["loss.fused=true", "policy.std=learned"],
-        "the fused loss cannot run a learned std (policy.std=learned); use auto or false",
-    ),
-    (["loss.fused=true", "critic.activation=elu"], "cannot run critic.activation=elu"),
-    (["optim.critic_process=maybe"], "optim.critic_process='maybe' is invalid: auto, true or"),
-    (
-        ["optim.critic_process=true", "loss=a2c"],
-        "the critic's epochs cannot run apart with loss.name=a2c (only clip_ppo); use auto or false",
-    ),
-    (
-        ["optim.critic_process=true", "loss.critic_coeff=0"],
-        "cannot run apart with loss.critic_coeff=0 (no critic term)",
-    ),
+    (["device=tpu"], "device='tpu' is invalid: auto, cpu or cuda[:N]"),
+    (["compile.loss=maybe"], "compile.loss='maybe' is invalid: true or false"),
+    (["compile.mode=fastest"], "compile.mode='fastest' is invalid: null or one of default"),
     (["logger.backend=neptune"], "logger.backend='neptune' is invalid: one of csv"),
     (["resume=true"], "holds no checkpoint.pt to resume from"),
 ]
+if not torch.cuda.is_available():
+    BAD_CONFIGS.append(
+        (["device=cuda"], "device='cuda' is invalid: a CUDA device, and this machine has none")
+    )
 
 
 @pytest.mark.parametrize(

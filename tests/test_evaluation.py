@@ -11,11 +11,9 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
+from recipes.evaluation import Evaluator, _blocks
+from recipes.factories import make_actor, make_env, make_obs_norm
 from tests.recipe_helpers import ROOT, recipe_command
-
-sys.path.insert(0, str(ROOT / "recipes"))
-from evaluation import Evaluator, _blocks  # noqa: E402
-from factories import make_actor, make_env, make_obs_norm  # noqa: E402
 
 
 def test_blocks_partition_the_episodes_contiguously():
@@ -40,7 +38,7 @@ def test_episodes_over_several_processes_give_the_returns_of_one(workers):
         cfg.eval.workers = n
         episodes = Evaluator(cfg, seed=123)
         try:
-            results[n] = episodes(actor, actor, 60)
+            results[n] = episodes(actor, 60)
         finally:
             episodes.close()
     assert results[1].shape == (6,) and results[1].std() > 0  # different episodes per env
@@ -67,12 +65,10 @@ def _spawned_children(pid: int) -> set[int]:
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_evaluation_workers_end_when_the_trainer_is_killed(tmp_path):
-    # and the critic process (recipes/critic_process.py), spawned the same way
     proc = subprocess.Popen(
         recipe_command(
             tmp_path,
             "eval.workers=2",
-            "optim.critic_process=true",
             "collector.total_frames=1000000",
         ),
         cwd=ROOT,

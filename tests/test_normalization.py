@@ -1,10 +1,6 @@
-import sys
-from pathlib import Path
-
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
-from normalization import RunningObsNorm  # noqa: E402
+from recipes.normalization import RunningObsNorm
 
 
 def test_batched_updates_match_the_whole_data():

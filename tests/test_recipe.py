@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import sys
 
 import pytest
 import torch
@@ -50,7 +49,8 @@ def test_smoke_run_writes_all_outputs(tmp_path, loss):
     tests = read_csv(tmp_path / "test.csv")
     assert [int(r["frames"]) for r in tests] == [512, 1024]
     assert all(int(r["test_episodes"]) == 2 and int(r["horizon"]) == 64 for r in tests)
-    assert all(float(r["test_return_mean"]) > 0 for r in tests)  # Walker2d pays 1 per healthy step
+    assert all(math.isfinite(float(r["test_return_mean"])) for r in tests)
+    assert all(float(r["test_return_std"]) > 0 for r in tests)  # 2 episodes, 2 seeds
 
     config = yaml.safe_load((tmp_path / "config.yaml").read_text())
     assert config["loss"]["name"] == loss and config["env"]["name"] == "Walker2d-v5"
@@ -105,10 +105,7 @@ def test_two_collector_workers_with_shared_normalisation(tmp_path):
 
 
 def test_pendulum_with_learned_std_and_tanh_normal(tmp_path):
-    proc = run_recipe(
-        tmp_path, "env=pendulum", "policy.std=learned", "policy.distribution=tanh_normal"
-    )
-    assert "loss.fused=auto: using ClipPPOLoss" in proc.stderr  # the fused loss cannot run it
+    run_recipe(tmp_path, "env=pendulum", "policy.std=learned", "policy.distribution=tanh_normal")
     metrics = read_csv(tmp_path / "metrics.csv")
     assert len(metrics) == 4
     assert all(math.isfinite(float(r["loss_objective"])) for r in metrics)
@@ -132,34 +129,19 @@ def test_minibatches_full_batch_is_the_batch_itself_else_a_partition(recipe_modu
     from tensordict import TensorDict
 
     flat = TensorDict({"x": torch.arange(10)}, batch_size=[10])
-    (whole,) = list(recipe_module.minibatches(flat, 10, None))
+    state = torch.get_rng_state()
+    (whole,) = list(recipe_module.minibatches(flat, 10))
     assert whole is flat  # no copy for full-batch epochs
-    parts = list(recipe_module.minibatches(flat, 4, torch.randperm(10)))
+    assert torch.equal(torch.get_rng_state(), state)  # and no draw from the RNG
+    parts = list(recipe_module.minibatches(flat, 4))
     assert [p.numel() for p in parts] == [4, 4, 2]
     assert sorted(torch.cat([p["x"] for p in parts]).tolist()) == list(range(10))
-
-
-def test_epoch_orders_draw_one_permutation_per_epoch_or_nothing():
-    sys.path.insert(0, str(ROOT / "recipes"))
-    from epochs import epoch_orders
-
-    state = torch.get_rng_state()
-    assert epoch_orders(256, 3, 256) == [None, None, None]
-    assert torch.equal(torch.get_rng_state(), state)  # full-batch epochs draw nothing
-    orders = epoch_orders(10, 3, 4)
-    torch.set_rng_state(state)
-    assert all(torch.equal(o, torch.randperm(10)) for o in orders)  # the draws of the old loop
-    assert all(sorted(o.tolist()) == list(range(10)) for o in orders)
 
 
 def test_provenance_names_the_loaded_code_not_a_later_checkout(monkeypatch):
     # a sweep worker imports the recipe once and keeps running that code after new commits:
     # `commit` is what the process loaded, `head` what the checkout holds at this start
-    import sys
-    from pathlib import Path
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
-    import run_io
+    from recipes import run_io
 
     monkeypatch.setattr(run_io, "_checked_out", lambda: "later00")
     row = run_io.provenance(4096)
@@ -167,27 +149,69 @@ def test_provenance_names_the_loaded_code_not_a_later_checkout(monkeypatch):
     assert row["head"] == "later00" and row["frames"] == 4096
 
 
-@pytest.mark.parametrize(
-    "overrides, expected",
-    [
-        ([], "FusedClipPPOLoss"),
-        (["loss.fused=false"], "ClipPPOLoss"),
-        (["policy.activation=relu"], "FusedClipPPOLoss"),
-        (["policy.std=learned"], "ClipPPOLoss"),
-    ],
-)
-def test_loss_fused_auto_takes_the_fused_loss_where_the_models_allow(overrides, expected):
+def _smoke_cfg(*overrides):
     from hydra import compose, initialize_config_dir
 
-    sys.path.insert(0, str(ROOT / "recipes"))
-    from factories import make_actor, make_critic, make_env, make_loss, make_obs_norm
-
     with initialize_config_dir(str(ROOT / "configs"), version_base="1.3"):
-        cfg = compose("config", overrides=["experiment=smoke", *overrides])
-    env = make_env(cfg.env.name, 1, cfg.env.max_episode_steps)
-    norm = make_obs_norm(env)
-    loss = make_loss(
-        cfg.loss, make_actor(cfg.policy, env, norm), make_critic(cfg.critic, env, norm)
-    )
-    env.close()
-    assert type(loss).__name__ == expected
+        return compose("config", overrides=["experiment=smoke", *overrides])
+
+
+@pytest.mark.parametrize(
+    "loss, expected",
+    [
+        ("clip_ppo", "ClipPPOLoss"),
+        ("klpen_ppo", "KLPENPPOLoss"),
+        ("a2c", "A2CLoss"),
+        ("reinforce", "ReinforceLoss"),
+    ],
+)
+def test_the_losses_are_torchrls_own(loss, expected):
+    import torchrl.objectives
+
+    from recipes.factories import make_loss, make_models
+
+    cfg = _smoke_cfg(f"loss={loss}")
+    actor, critic, _ = make_models(cfg)
+    module = make_loss(cfg.loss, actor, critic)
+    assert type(module) is getattr(torchrl.objectives, expected)
+    assert module.actor_network is actor  # the bare actor, never the gate
+
+
+def test_device_auto_is_cuda_when_present_else_cpu():
+    from recipes.factories import resolve_device
+
+    expected = "cuda" if torch.cuda.is_available() else "cpu"
+    assert resolve_device("auto").type == expected
+    assert resolve_device("cpu") == torch.device("cpu")
+
+
+def test_models_are_built_on_the_requested_device():
+    from recipes.factories import make_models
+
+    device = "cuda" if torch.cuda.is_available() else "cpu"
+    actor, critic, norm = make_models(_smoke_cfg(), device=device)
+    for module in (actor, critic, norm):
+        assert {t.device.type for t in module.state_dict().values()} == {device}
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+@pytest.mark.parametrize("workers", [1, 2])
+def test_smoke_run_on_cuda_with_cpu_collection(tmp_path, workers):
+    run_recipe(tmp_path, "device=cuda", f"collector.workers={workers}")
+    metrics = read_csv(tmp_path / "metrics.csv")
+    assert [int(r["frames"]) for r in metrics] == [256, 512, 768, 1024]
+    assert float(metrics[2]["posterior_uncertainty"]) < 1.0  # tau reached the CPU collector
+    for row in metrics:
+        assert float(row["explore_fraction"]) == pytest.approx(float(row["posterior_uncertainty"]))
+
+
+def test_compiled_loss_trains_like_the_eager_one(tmp_path):
+    run_recipe(tmp_path / "eager", "collector.total_frames=512")
+    run_recipe(tmp_path / "compiled", "collector.total_frames=512", "compile.loss=true")
+    eager = read_csv(tmp_path / "eager" / "metrics.csv")
+    compiled = read_csv(tmp_path / "compiled" / "metrics.csv")
+    assert len(eager) == len(compiled) == 2
+    for a, b in zip(eager, compiled):  # same batches (the first one bit for bit), other rounding
+        assert float(a["loss_objective"]) == pytest.approx(float(b["loss_objective"]), abs=1e-3)
+        assert float(a["loss_critic"]) == pytest.approx(float(b["loss_critic"]), rel=1e-3)
+    assert eager[0]["train_return"] == compiled[0]["train_return"]

@@ -12,8 +12,7 @@ import pytest
 from scipy import stats as sps
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "recipes"))
-import stats  # noqa: E402
+from recipes import stats
 
 TRUE_TEST = {0.8: 1000.0, 0.9: 1600.0, 0.96: 2000.0, 0.98: 1800.0, 0.99: 1000.0, 1.0: 500.0}
 TOTAL, BATCH = 20_480, 2048
@@ -152,7 +151,7 @@ def test_per_run_table_has_wall_time_and_commits(sweep):
 
 
 def test_missing_runs_grouped_by_consecutive_seeds():
-    import report
+    from recipes import report
 
     missing = [(0.8, 3), (0.8, 4), (0.8, 5), (0.8, 9), (1.0, 0), (0.8, 7)]
     assert report._missing_rows(missing) == [

@@ -71,8 +71,7 @@ def test_paper_sweep_config_composes_the_papers_grid():
 
 
 def test_a_run_is_complete_by_its_csvs_only_with_every_final_horizon(tmp_path):
-    sys.path.insert(0, str(ROOT / "recipes"))
-    from run_io import finished_by_tables
+    from recipes.run_io import finished_by_tables
 
     (tmp_path / "metrics.csv").write_text("iteration,frames\n1,256\n2,512\n")
     test_rows = "frames,test_return_mean,horizon\n256,1.0,2048\n512,2.0,2048\n"
