@@ -11,8 +11,9 @@ import pandas as pd
 import pytest
 from scipy import stats as sps
 
-ROOT = Path(__file__).resolve().parents[1]
 from recipes import stats
+
+ROOT = Path(__file__).resolve().parents[1]
 
 TRUE_TEST = {0.8: 1000.0, 0.9: 1600.0, 0.96: 2000.0, 0.98: 1800.0, 0.99: 1000.0, 1.0: 500.0}
 TOTAL, BATCH = 20_480, 2048

@@ -43,7 +43,7 @@ def test_lock_is_exclusive_and_released():
                 [
                     sys.executable,
                     "-c",
-                    "from recipes.run_lock import RunLock; RunLock(%r).acquire()" % d,
+                    f"from recipes.run_lock import RunLock; RunLock({d!r}).acquire()",
                 ],
                 capture_output=True,
                 text=True,
