@@ -72,7 +72,6 @@ def gate_forward(frames: int, n_envs: int, horizon: int, seed: int = 0) -> dict:
     """Controlled gate cost: the policy forward on one vector step of ``n_envs`` observations,
     bare actor vs UncertaintyGate (threshold at the median ratio, so half the states exploit),
     same weights, same inputs. ``frames`` forward calls of each, interleaved."""
-    import sys
     from pathlib import Path
 
     import torch
@@ -80,9 +79,7 @@ def gate_forward(frames: int, n_envs: int, horizon: int, seed: int = 0) -> dict:
     from tensordict import TensorDict
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
-    from factories import make_actor, make_env, make_obs_norm
-
+    from recipes.factories import make_actor, make_env, make_obs_norm
     from torchrl_ue import UncertaintyGate
 
     torch.set_num_threads(1)

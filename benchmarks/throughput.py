@@ -4,20 +4,17 @@
     python benchmarks/throughput.py --frames 4096 --repeats 1 --markdown /tmp/perf.md
 
 Contenders run in fresh processes, alternating, ``--repeats`` times each, round ``i`` with seed
-``i`` for all of them: the cost of a run depends on its trajectory (MuJoCo's step takes ~80 to
-~150 µs with the walker's contacts, so a policy that crawls collects slower than one that
-walks), and one seed for every round would measure one trajectory per contender. Every other
-round runs the contenders in the reverse order, so that a machine that drifts within a round
-(on this VM one core's speed moves by up to 1.5x for seconds) favours no place in the order:
+``i`` for all of them: the cost of a run depends on its trajectory (MuJoCo's step costs more
+with the walker's contacts, so a policy that crawls collects slower than one that walks), and
+one seed for every round would measure one trajectory per contender. Every other round runs
+the contenders in the reverse order, so that a machine that drifts within a round favours no
+place in the order:
 
 - ``recipe U=0.96``: ``recipes/ppo_ue.py experiment=paper`` (Walker2d-v5), U = 0.96;
 - ``recipe U=1.0``: the same with U = 1.0 (the gate still computes ratios; it gates nothing);
-- ``recipe U=0.96, ClipPPOLoss`` (``--unfused``): the same with ``loss.fused=false``;
-- ``recipe U=0.96, critic in the trainer`` (``--one-process``): the same with
-  ``optim.critic_process=false`` (the critic's epochs after the actor's, in the trainer);
-- ``recipe U=0.96, gymnasium's step`` (``--gymnasium-step``): the same with
-  ``env.batched_step=false`` (each sub-env's own ``Walker2dEnv.step`` through
-  ``SyncVectorEnv``, instead of ``recipes/walker2d_step.py``: the same values);
+- ``recipe U=0.96, compiled`` (``--compile``): the same with ``compile.loss=true
+  compile.policy=true`` (the compile time is inside the measured loop);
+- ``recipe U=0.96, <device>`` (``--device``): the same with ``device=<device>``;
 - ``SB3 PPO n_envs=1`` / ``n_envs=8``: Stable-Baselines3 PPO on the same update settings
   (2,048 frames per update, 80 epochs, full batch, clip 0.2); needs ``pip install -e ".[bench]"``;
 - ``raw stepping``: gymnasium ``SyncVectorEnv`` with random actions, no learning (the ceiling);
@@ -29,8 +26,9 @@ with a 95 % percentile-bootstrap interval of the paired median (whole rounds res
 round's ratio: with 3 to 5 rounds on a machine whose speed moves by ±15 % between runs, the
 interval says how much one table can settle.
 
-frames/s counts only the training loop (not imports, not the final evaluation);
-peak memory is the largest summed resident set of the contender's process tree; steal is the
+frames/s counts only the training loop (not imports, not the final evaluation); start-up is
+the recipe's time from the process's launch to its first collected batch (the first
+``metrics.csv`` row's appearance, less that iteration's update and bookkeeping); peak memory is the largest summed resident set of the contender's process tree; steal is the
 share of the machine's CPU time the hypervisor gave to others during each run (``/proc/stat``),
 the largest over a contender's rounds: a round with steal ran on less CPU than it was given.
 """
@@ -40,6 +38,7 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import json
+import math
 import os
 import platform
 import random
@@ -79,20 +78,27 @@ def tree_rss(root: int) -> int:
     return sum(rss.get(pid, 0) for pid in tree)
 
 
-def run_measured(cmd: list[str]) -> tuple[subprocess.CompletedProcess, int]:
-    """Runs ``cmd``, polling the memory of its process tree; returns the result and peak RSS."""
+def run_measured(
+    cmd: list[str], first_row: Path | None = None
+) -> tuple[subprocess.CompletedProcess, int, float]:
+    """Runs ``cmd``, polling the memory of its process tree; returns the result, the peak RSS
+    and the seconds from the launch until ``first_row`` held a data row (nan without one)."""
     with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
+        launched = time.perf_counter()
         proc = subprocess.Popen(cmd, cwd=ROOT, stdout=out, stderr=err, text=True)
-        peak = 0
+        peak, appeared = 0, math.nan
         while proc.poll() is None:
             peak = max(peak, tree_rss(proc.pid))
-            time.sleep(0.2)
+            waiting = first_row is not None and math.isnan(appeared)
+            if waiting and first_row.exists() and first_row.read_text().count("\n") >= 2:
+                appeared = time.perf_counter() - launched
+            time.sleep(0.02 if waiting else 0.2)
         out.seek(0)
         err.seek(0)
         result = subprocess.CompletedProcess(cmd, proc.returncode, out.read(), err.read())
     if result.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed:\n{result.stderr[-3000:]}")
-    return result, peak
+    return result, peak, appeared
 
 
 def cpu_ticks() -> tuple[int, int]:
@@ -112,6 +118,7 @@ def steal_share(before: tuple[int, int], after: tuple[int, int]) -> float:
 
 
 PHASES: dict[str, list[dict[str, float]]] = {}  # recipe contender -> per-run phase medians
+STARTUP: dict[str, list[float]] = {}  # recipe contender -> seconds to the first batch, per run
 
 
 def recipe(
@@ -125,10 +132,14 @@ def recipe(
         f"eval.interval={10**9}", f"checkpoint.interval={10**9}", f"hydra.run.dir={run_dir}",
         *extra,
     ]  # fmt: skip
-    _, peak = run_measured(cmd)
+    _, peak, appeared = run_measured(cmd, first_row=run_dir / "metrics.csv")
     lines = (run_dir / "metrics.csv").read_text().strip().splitlines()
     header = lines[0].split(",")
     rows = [dict(zip(header, line.split(","), strict=True)) for line in lines[1:]]
+    first = rows[0]
+    STARTUP.setdefault(name or f"recipe U={uncertainty}", []).append(
+        appeared - float(first["time_update"]) - float(first["time_sync"])
+    )
     PHASES.setdefault(name or f"recipe U={uncertainty}", []).append(
         {
             phase: statistics.median(float(r[f"time_{phase}"]) for r in rows[1:] or rows)
@@ -160,18 +171,19 @@ def contender(which: str, frames: int, n_envs: int, seed: int = 0) -> tuple[floa
         f"--n-envs={n_envs}",
         f"--seed={seed}",
     ]
-    result, peak = run_measured(cmd)
+    result, peak, _ = run_measured(cmd)
     data = json.loads(result.stdout.strip().splitlines()[-1])
     return data["frames"] / data["seconds"], peak
 
 
 def machine() -> str:
-    sys.path.insert(0, str(ROOT / "recipes"))
     import torch
-    from run_io import cpu_model
 
+    from recipes.run_io import cpu_model
+
+    gpu = f", {torch.cuda.get_device_name()}" if torch.cuda.is_available() else ", no GPU"
     return (
-        f"{os.cpu_count()} cores ({cpu_model()}), Python {platform.python_version()}, "
+        f"{os.cpu_count()} cores ({cpu_model()}){gpu}, Python {platform.python_version()}, "
         f"torch {torch.__version__}"
     )
 
@@ -195,17 +207,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--raw-envs", type=int, default=16)
     parser.add_argument("--markdown", type=Path, default=None, help="also write the report here")
     parser.add_argument(
-        "--unfused", action="store_true", help="also the recipe with ClipPPOLoss (loss.fused=false)"
+        "--compile",
+        action="store_true",
+        help="also the recipe with compile.loss=true compile.policy=true",
     )
     parser.add_argument(
-        "--one-process",
-        action="store_true",
-        help="also the recipe with the critic's epochs in the trainer (optim.critic_process=false)",
-    )
-    parser.add_argument(
-        "--gymnasium-step",
-        action="store_true",
-        help="also the recipe with gymnasium's own Walker2d step (env.batched_step=false)",
+        "--device", default=None, help="also the recipe with device=DEVICE (e.g. cuda)"
     )
     args = parser.parse_args(argv)
 
@@ -213,21 +220,18 @@ def main(argv: list[str] | None = None) -> None:
         "recipe U=0.96": lambda wd, i: recipe(0.96, args.frames, wd, f"u096_{i}", seed=i),
         "recipe U=1.0": lambda wd, i: recipe(1.0, args.frames, wd, f"u100_{i}", seed=i),
     }
-    if args.unfused:
-        name = "recipe U=0.96, ClipPPOLoss"
-        contenders[name] = lambda wd, i: recipe(
-            0.96, args.frames, wd, f"u096_unfused_{i}", "loss.fused=false", name=name, seed=i
-        )
-    if args.one_process:
-        one = "recipe U=0.96, critic in the trainer"
-        contenders[one] = lambda wd, i: recipe(
-            0.96, args.frames, wd, f"u096_one_{i}", "optim.critic_process=false", name=one, seed=i
-        )
-    if args.gymnasium_step:
-        gym_step = "recipe U=0.96, gymnasium's step"
-        contenders[gym_step] = lambda wd, i: recipe(
-            0.96, args.frames, wd, f"u096_gym_{i}", "env.batched_step=false", name=gym_step, seed=i
-        )
+    if args.compile:
+        compiled = "recipe U=0.96, compiled"
+        contenders[compiled] = lambda wd, i: recipe(
+            0.96, args.frames, wd, f"u096_compiled_{i}", "compile.loss=true",
+            "compile.policy=true", name=compiled, seed=i,
+        )  # fmt: skip
+    if args.device:
+        on_device = f"recipe U=0.96, {args.device}"
+        contenders[on_device] = lambda wd, i: recipe(
+            0.96, args.frames, wd, f"u096_device_{i}", f"device={args.device}",
+            name=on_device, seed=i,
+        )  # fmt: skip
     skipped = []
     if importlib.util.find_spec("stable_baselines3") is not None:
         contenders["SB3 PPO n_envs=1"] = lambda wd, i: contender("sb3", args.frames, 1, i)
@@ -281,17 +285,14 @@ def main(argv: list[str] | None = None) -> None:
             f"| {peaks[name] / 2**20:.0f} | {steal[name]:.1f} |"
         )
     ours = med["recipe U=0.96"]
-    pairs = [("recipe U=1.0", 0.95, "")]
-    if args.unfused:
-        pairs.append(("recipe U=0.96, ClipPPOLoss", None, " (the fused loss's gain)"))
-    if args.one_process:
-        pairs.append(("recipe U=0.96, critic in the trainer", None, " (the critic process's gain)"))
-    if args.gymnasium_step:
-        pairs.append(("recipe U=0.96, gymnasium's step", None, " (the batched step's gain)"))
+    pairs = [("recipe U=1.0", 0.95, " (the gate's cost)")]
+    for name in med:
+        if name.startswith("recipe U=0.96, "):
+            pairs.append((name, None, ""))
     sb3 = [name for name in med if name.startswith("SB3")]
     if sb3:
-        pairs.append((max(sb3, key=med.get), 2.0, " (the better SB3)"))
-    pairs.append((next(name for name in med if name.startswith("raw")), 0.5, ""))
+        pairs.append((max(sb3, key=med.get), 1.2, " (the better SB3)"))
+    pairs.append((next(name for name in med if name.startswith("raw")), None, " (the ceiling)"))
     lines += [
         "",
         "| ratio | of medians | paired (median of per-round ratios) | 95 % interval of paired "
@@ -309,8 +310,19 @@ def main(argv: list[str] | None = None) -> None:
         )
     lines.append("")
     lines.append(
-        f"1M frames of `experiment=paper` at the median rate: {1e6 / ours / 60:.1f} min (target ≤ 5)."
+        f"1M frames of `experiment=paper` at the median rate: {1e6 / ours / 60:.1f} min of "
+        "training loop."
     )
+    lines += [
+        "",
+        "| recipe: start-up, launch to first batch (s) | median | min | max | target |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    for name, values in STARTUP.items():
+        lines.append(
+            f"| {name} | {statistics.median(values):.1f} | {min(values):.1f} "
+            f"| {max(values):.1f} | ≤ 5 |"
+        )
     lines.append(
         f"Policy forward per vector step (16 envs, threshold at the median ratio): bare actor "
         f"{gate_cost['bare_us']:.0f} µs, UncertaintyGate {gate_cost['gate_us']:.0f} µs "

@@ -10,26 +10,30 @@ ROOT = Path(__file__).resolve().parents[1]
 def test_throughput_benchmark_produces_the_table(tmp_path):
     out = tmp_path / "perf.md"
     cmd = [sys.executable, "benchmarks/throughput.py", "--frames", "2048", "--repeats", "1",
-           "--raw-envs", "4", "--unfused", "--gymnasium-step", "--markdown", str(out)]  # fmt: skip
+           "--raw-envs", "4", "--markdown", str(out)]  # fmt: skip
     proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    rows = ("| recipe U=0.96 |", "| recipe U=1.0 |", "| recipe U=0.96, ClipPPOLoss |",
-            "| recipe U=0.96, gymnasium's step |", "| raw stepping x4 |")  # fmt: skip
+    rows = ("| recipe U=0.96 |", "| recipe U=1.0 |", "| raw stepping x4 |")
     for row in rows:
         assert row in proc.stdout
-    assert "(the fused loss's gain)" in proc.stdout and "(the batched step's gain)" in proc.stdout
-    assert "recipe U=0.96 / recipe U=1.0" in proc.stdout and "paired" in proc.stdout
+    assert "recipe U=0.96 / recipe U=1.0 (the gate's cost)" in proc.stdout
+    assert "paired" in proc.stdout
     assert "95 % interval of paired" in proc.stdout and "per round" in proc.stdout
     assert "Policy forward per vector step" in proc.stdout and "UncertaintyGate" in proc.stdout
     assert "ms per 2,048-frame iteration" in proc.stdout
+    startup = next(
+        line
+        for line in proc.stdout.splitlines()
+        if line.startswith("| recipe U=0.96 | ") and line.endswith("≤ 5 |")
+    )
+    assert 0 < float(startup.split("|")[2]) < 120  # seconds from launch to the first batch
     report = out.read_text()
     assert report.startswith("Command: `python benchmarks/throughput.py")
     assert "Machine:" in report and "| contender |" in report and "steal (max, %)" in report
 
 
 def test_steal_share_reads_proc_stat_deltas():
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    from throughput import cpu_ticks, steal_share
+    from benchmarks.throughput import cpu_ticks, steal_share
 
     assert steal_share((10, 1000), (30, 2000)) == 2.0
     assert steal_share((0, 0), (0, 0)) == 0.0
@@ -38,8 +42,7 @@ def test_steal_share_reads_proc_stat_deltas():
 
 
 def test_paired_interval_brackets_the_paired_median_and_collapses_for_one_round():
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    from throughput import paired_interval
+    from benchmarks.throughput import paired_interval
 
     assert paired_interval([6.0], [3.0]) == (2.0, 2.0)
     ours, other = [5.0, 6.0, 4.0, 7.0, 5.5], [2.5, 2.0, 2.5, 2.8, 2.6]
