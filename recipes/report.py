@@ -425,6 +425,75 @@ def write_report(
     return out / "REPORT.md"
 
 
+def reference_section(
+    table: pd.DataFrame,
+    reference: pd.DataFrame,
+    reference_dir: Path,
+    horizon: int,
+    extra: int | None,
+) -> list[str]:
+    """These runs against a reference set of the same experiment (another version of the
+    code): per U and measure, each IQM against the other's 95 % CI, and U's probability of
+    improvement over PPO in both sets."""
+    lines = [
+        f"## Against the reference runs `{reference_dir}`",
+        "",
+        "Per U present in both sets: the IQM of these runs and of the reference runs, each with "
+        "its 95 % stratified-bootstrap CI, and whether each IQM lies inside the other's CI.",
+        "",
+        "| U | measure | runs (these / reference) | IQM here [95 % CI] | IQM reference [95 % CI] "
+        "| here within reference CI | reference within CI here |",
+        "|---|---|---:|---:|---:|---|---|",
+    ]
+    measures = [("test", f"test return, horizon {horizon}"), ("train_final", "training return")]
+    if extra and table.test_extra.notna().any() and reference.test_extra.notna().any():
+        measures.insert(1, ("test_extra", f"test return, horizon {extra}"))
+    shared = sorted(set(table.U) & set(reference.U))
+    for u in shared:
+        for column, name in measures:
+            x = table[table.U == u][column].dropna().to_numpy()
+            y = reference[reference.U == u][column].dropna().to_numpy()
+            (xl, xh), (yl, yh) = stats.bootstrap_ci(x), stats.bootstrap_ci(y)
+            xi, yi = stats.iqm(x), stats.iqm(y)
+
+            def inside(v, lo, hi):
+                return "—" if np.isnan(lo) else ("yes" if lo <= v <= hi else "no")
+
+            lines.append(
+                f"| {label(u)} | {name} | {len(x)} / {len(y)} | {fmt(xi)} [{fmt(xl)}, {fmt(xh)}] "
+                f"| {fmt(yi)} [{fmt(yl)}, {fmt(yh)}] | {inside(xi, yl, yh)} | {inside(yi, xl, xh)} |"
+            )
+    if 1.0 in shared:
+        lines += [
+            "",
+            "Probability of improvement over PPO (U = 1), P(X > Y) over pairs of runs, and the "
+            "IQM difference, each with a stratified-bootstrap 95 % CI:",
+            "",
+            "| U | measure | P(improvement) here | P(improvement) reference | IQM − PPO's here "
+            "| IQM − PPO's reference |",
+            "|---|---|---:|---:|---:|---:|",
+        ]
+        for u in (v for v in shared if v != 1.0):
+            for column, name in measures:
+                cells = []
+                for t in (table, reference):
+                    x = t[t.U == u][column].dropna().to_numpy()
+                    y = t[t.U == 1.0][column].dropna().to_numpy()
+                    p, plo, phi = stats.probability_of_improvement_ci(x, y)
+                    d, dlo, dhi = stats.difference_ci(x, y)
+                    cells.append(
+                        (
+                            f"{p:.2f} [{fmt(plo, 2)}, {fmt(phi, 2)}]",
+                            f"{fmt(d)} [{fmt(dlo)}, {fmt(dhi)}]",
+                        )
+                    )
+                lines.append(
+                    f"| {label(u)} | {name} | {cells[0][0]} | {cells[1][0]} | {cells[0][1]} "
+                    f"| {cells[1][1]} |"
+                )
+    return lines + [""]
+
+
 def _per_run_section(table: pd.DataFrame, horizon: int, extra: int | None) -> list[str]:
     """One row per complete run: its numbers, training wall time and the commits it ran on."""
     extra_col = extra and table.test_extra.notna().any()
@@ -466,6 +535,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--uncertainties", type=float, nargs="*", default=None,
                         help="the expected grid of U (default: those found)")  # fmt: skip
     parser.add_argument("--seeds", type=int, default=None, help="expected seeds 0..N-1")
+    parser.add_argument("--reference", type=Path, default=None,
+                        help="a sweep of the same experiment to compare with, per U")  # fmt: skip
     args = parser.parse_args(argv)
     if not args.sweep_dir.is_dir():
         sys.exit(f"error: {args.sweep_dir} is not a directory")
@@ -483,6 +554,23 @@ def main(argv: list[str] | None = None) -> None:
     out = args.out or args.sweep_dir
     out.mkdir(parents=True, exist_ok=True)
     path = write_report(args.sweep_dir, out, runs, missing, args.horizon, args.extra_horizon, level)
+    if args.reference is not None and complete:
+        ref = [r for r in discover(args.reference, args.horizon) if r.status == "complete"]
+        if not ref:
+            sys.exit(f"error: no complete run under {args.reference}")
+        section = reference_section(
+            per_run_table(complete, args.horizon, args.extra_horizon, level),
+            per_run_table(ref, args.horizon, args.extra_horizon, level),
+            args.reference,
+            args.horizon,
+            args.extra_horizon,
+        )
+        text = path.read_text()
+        marker = "## Per run"
+        head, sep, tail = text.partition(marker)
+        path.write_text(
+            head + "\n".join(section) + "\n" + sep + tail if sep else text + "\n".join(section)
+        )
     print(path)
     for r in runs:
         if r.status != "complete":

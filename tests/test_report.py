@@ -183,3 +183,29 @@ def test_figures_written_as_png_and_pdf(sweep):
     for name in ("training_return", "test_return", "posterior_uncertainty"):
         for ext in ("png", "pdf"):
             assert (root / f"{name}.{ext}").stat().st_size > 1000
+
+
+def test_reference_section_compares_each_iqm_with_the_other_sets_interval():
+    from recipes.report import reference_section
+
+    def table(ppo, ue):
+        rows = [{"U": 1.0, "test": v, "test_extra": v, "train_final": v} for v in ppo]
+        rows += [{"U": 0.99, "test": v, "test_extra": v, "train_final": v} for v in ue]
+        return pd.DataFrame(rows)
+
+    here = table([100, 110, 120, 130, 140], [300, 310, 320, 330, 340])
+    same = table([101, 111, 121, 131, 141], [301, 311, 321, 331, 341])
+    lines = reference_section(here, same, Path("ref"), 2048, 1000)
+    rows = [
+        line for line in lines if line.startswith("| U=0.99 | test return, horizon 2048 | 5 / 5")
+    ]
+    assert rows and rows[0].endswith("| yes | yes |")
+    # U = 0.99 beats every PPO run in both sets: probability of improvement 1.00 in both
+    poi = [line for line in lines if line.startswith("| U=0.99 | test return, horizon 2048 | 1.00")]
+    assert poi and "| 1.00 [1.00, 1.00] | 1.00 [1.00, 1.00] | 200 [" in poi[0]
+    far = table([100, 110, 120, 130, 140], [900, 910, 920, 930, 940])
+    lines = reference_section(here, far, Path("ref"), 2048, 1000)
+    rows = [line for line in lines if line.startswith("| U=0.99 | training return | 5 / 5")]
+    assert rows and rows[0].endswith("| no | no |")
+    ppo = [line for line in lines if line.startswith("| PPO (U=1) | test return, horizon 1000")]
+    assert ppo and ppo[0].endswith("| yes | yes |")
