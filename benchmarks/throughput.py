@@ -285,28 +285,27 @@ def main(argv: list[str] | None = None) -> None:
             f"| {peaks[name] / 2**20:.0f} | {steal[name]:.1f} |"
         )
     ours = med["recipe U=0.96"]
-    pairs = [("recipe U=1.0", 0.95, " (the gate's cost)")]
+    pairs = [("recipe U=1.0", " (the gate's cost)")]
     for name in med:
         if name.startswith("recipe U=0.96, "):
-            pairs.append((name, None, ""))
+            pairs.append((name, ""))
     sb3 = [name for name in med if name.startswith("SB3")]
     if sb3:
-        pairs.append((max(sb3, key=med.get), 1.2, " (the better SB3)"))
-    pairs.append((next(name for name in med if name.startswith("raw")), None, " (the ceiling)"))
+        pairs.append((max(sb3, key=med.get), " (the better SB3)"))
+    pairs.append((next(name for name in med if name.startswith("raw")), " (the ceiling)"))
     lines += [
         "",
         "| ratio | of medians | paired (median of per-round ratios) | 95 % interval of paired "
-        "(bootstrap over rounds) | per round | target |",
-        "|---|---:|---:|---:|---|---:|",
+        "(bootstrap over rounds) | per round |",
+        "|---|---:|---:|---:|---|",
     ]
-    for other, target, note in pairs:
+    for other, note in pairs:
         rounds = [a / b for a, b in zip(fps["recipe U=0.96"], fps[other], strict=True)]
         low, high = paired_interval(fps["recipe U=0.96"], fps[other])
         lines.append(
             f"| recipe U=0.96 / {other}{note} | {ours / med[other]:.2f} "
             f"| {statistics.median(rounds):.2f} | {low:.2f}–{high:.2f} "
-            f"| {', '.join(f'{r:.2f}' for r in rounds)} "
-            f"| {'—' if target is None else f'≥ {target}'} |"
+            f"| {', '.join(f'{r:.2f}' for r in rounds)} |"
         )
     lines.append("")
     lines.append(
@@ -315,13 +314,12 @@ def main(argv: list[str] | None = None) -> None:
     )
     lines += [
         "",
-        "| recipe: start-up, launch to first batch (s) | median | min | max | target |",
-        "|---|---:|---:|---:|---:|",
+        "| recipe: start-up, launch to first batch (s) | median | min | max |",
+        "|---|---:|---:|---:|",
     ]
     for name, values in STARTUP.items():
         lines.append(
-            f"| {name} | {statistics.median(values):.1f} | {min(values):.1f} "
-            f"| {max(values):.1f} | ≤ 5 |"
+            f"| {name} | {statistics.median(values):.1f} | {min(values):.1f} | {max(values):.1f} |"
         )
     lines.append(
         f"Policy forward per vector step (16 envs, threshold at the median ratio): bare actor "

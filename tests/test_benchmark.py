@@ -24,7 +24,7 @@ def test_throughput_benchmark_produces_the_table(tmp_path):
     startup = next(
         line
         for line in proc.stdout.splitlines()
-        if line.startswith("| recipe U=0.96 | ") and line.endswith("≤ 5 |")
+        if line.startswith("| recipe U=0.96 | ") and line.count("|") == 5
     )
     assert 0 < float(startup.split("|")[2]) < 120  # seconds from launch to the first batch
     report = out.read_text()
