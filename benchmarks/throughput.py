@@ -205,6 +205,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--frames", type=int, default=100_000)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--raw-envs", type=int, default=16)
+    parser.add_argument(
+        "--sb3-envs", type=int, nargs="+", default=[1, 8], help="SB3 PPO with these n_envs"
+    )
     parser.add_argument("--markdown", type=Path, default=None, help="also write the report here")
     parser.add_argument(
         "--compile",
@@ -234,8 +237,10 @@ def main(argv: list[str] | None = None) -> None:
         )  # fmt: skip
     skipped = []
     if importlib.util.find_spec("stable_baselines3") is not None:
-        contenders["SB3 PPO n_envs=1"] = lambda wd, i: contender("sb3", args.frames, 1, i)
-        contenders["SB3 PPO n_envs=8"] = lambda wd, i: contender("sb3", args.frames, 8, i)
+        for n in args.sb3_envs:
+            contenders[f"SB3 PPO n_envs={n}"] = lambda wd, i, n=n: contender(
+                "sb3", args.frames, n, i
+            )
     else:
         skipped.append('SB3 PPO (not installed: pip install -e ".[bench]")')
     contenders[f"raw stepping x{args.raw_envs}"] = lambda wd, i: contender(

@@ -10,7 +10,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def test_throughput_benchmark_produces_the_table(tmp_path):
     out = tmp_path / "perf.md"
     cmd = [sys.executable, "benchmarks/throughput.py", "--frames", "2048", "--repeats", "1",
-           "--raw-envs", "4", "--markdown", str(out)]  # fmt: skip
+           "--raw-envs", "4", "--sb3-envs", "8", "--markdown", str(out)]  # fmt: skip
     proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     rows = ("| recipe U=0.96 |", "| recipe U=1.0 |", "| raw stepping x4 |")
