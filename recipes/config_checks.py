@@ -164,7 +164,17 @@ def validate(cfg: DictConfig) -> None:
 
     _hidden(cfg, "policy.hidden")
     _choice(cfg, "policy.activation", tuple(ACTIVATIONS))
-    _choice(cfg, "policy.distribution", ("normal", "tanh_normal"))
+    distribution = _choice(cfg, "policy.distribution", ("normal", "tanh_normal"))
+    if distribution == "tanh_normal" and _get(cfg, "device") != "cpu":
+        import torch
+
+        if _get(cfg, "device") != "auto" or torch.cuda.is_available():
+            raise ConfigError(
+                "policy.distribution",
+                distribution,
+                "normal with a CUDA device (TanhNormal's bounds are tensors outside the module "
+                "state, so the CPU collector's copy of the policy would keep them on the GPU)",
+            )
     _choice(cfg, "policy.std", ("scheduled", "learned"))
     _check(cfg, "policy.log_std_init", _is_number, "a number")
     _check(cfg, "policy.log_std_end", _is_number, "a number")

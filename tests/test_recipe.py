@@ -105,7 +105,13 @@ def test_two_collector_workers_with_shared_normalisation(tmp_path):
 
 
 def test_pendulum_with_learned_std_and_tanh_normal(tmp_path):
-    run_recipe(tmp_path, "env=pendulum", "policy.std=learned", "policy.distribution=tanh_normal")
+    run_recipe(
+        tmp_path,
+        "env=pendulum",
+        "policy.std=learned",
+        "policy.distribution=tanh_normal",
+        "device=cpu",
+    )
     metrics = read_csv(tmp_path / "metrics.csv")
     assert len(metrics) == 4
     assert all(math.isfinite(float(r["loss_objective"])) for r in metrics)
