@@ -49,7 +49,11 @@ def rollout(env, actions):
     return torch.stack(steps)
 
 
-@pytest.mark.parametrize("name, horizon", [("Walker2d-v5", 20), ("Pendulum-v1", 40)])
+@pytest.mark.parametrize(
+    "name, horizon",
+    [(f"{task}-v5", 20) for task in ("Walker2d", "Hopper", "HalfCheetah", "Ant", "Humanoid")]
+    + [("Pendulum-v1", 40)],
+)
 def test_same_specs_and_same_rollout_with_partial_resets_as_the_torchrl_stack(name, horizon):
     n = 5
     expected_env = reference(name, n, horizon)

@@ -1,0 +1,4 @@
+name: Humanoid-v5
+num_envs: 16                 # per collector worker
+max_episode_steps: 512       # T_e, the training horizon
+normalize_obs: true          # running mean/std in the models, frozen at evaluation
