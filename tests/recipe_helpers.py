@@ -16,8 +16,11 @@ ROOT = Path(__file__).resolve().parents[1]
 RECIPE = ROOT / "recipes" / "ppo_ue.py"
 
 
-def recipe_command(run_dir: Path, *overrides: str) -> list[str]:
-    return [sys.executable, str(RECIPE), "experiment=smoke", f"hydra.run.dir={run_dir}", *overrides]
+def recipe_command(run_dir: Path, *overrides: str, experiment: str = "smoke") -> list[str]:
+    return [
+        sys.executable, str(RECIPE), f"experiment={experiment}", f"hydra.run.dir={run_dir}",
+        *overrides,
+    ]  # fmt: skip
 
 
 def run_recipe(run_dir: Path, *overrides: str, check: bool = True) -> subprocess.CompletedProcess:
@@ -37,10 +40,12 @@ def load_recipe_module():
     return module
 
 
-def run_in_process(recipe, run_dir: Path, *overrides: str) -> tuple[int, str]:
+def run_in_process(
+    recipe, run_dir: Path, *overrides: str, experiment: str = "smoke"
+) -> tuple[int, str]:
     """Runs the recipe's Hydra app in this process; returns (exit status, stderr)."""
     argv = sys.argv
-    sys.argv = recipe_command(run_dir, *overrides)[1:]
+    sys.argv = recipe_command(run_dir, *overrides, experiment=experiment)[1:]
     stderr = io.StringIO()
     code = 0
     try:

@@ -221,3 +221,25 @@ def test_compiled_loss_trains_like_the_eager_one(tmp_path):
         assert float(a["loss_objective"]) == pytest.approx(float(b["loss_objective"]), abs=1e-3)
         assert float(a["loss_critic"]) == pytest.approx(float(b["loss_critic"]), rel=1e-3)
     assert eager[0]["train_return"] == compiled[0]["train_return"]
+
+
+@pytest.mark.parametrize("task", ["hopper", "walker2d", "halfcheetah", "ant", "humanoid"])
+def test_standard_experiment_composes_and_trains_on_each_task(recipe_module, tmp_path, task):  # noqa: F811
+    from hydra import compose, initialize_config_dir
+
+    from tests.recipe_helpers import run_in_process
+
+    with initialize_config_dir(str(ROOT / "configs"), version_base="1.3"):
+        cfg = compose("config", overrides=["experiment=standard", f"env={task}"])
+    assert (cfg.optim.epochs, cfg.optim.minibatch_size, cfg.env.max_episode_steps) == (10, 64, 1000)
+    assert cfg.policy.std == "learned" and cfg.optim.anneal_lr and cfg.eval.episodes == 20
+    assert cfg.collector.frames_per_batch % (cfg.env.num_envs * cfg.collector.workers) == 0
+    code, stderr = run_in_process(
+        recipe_module, tmp_path, f"env={task}", "env.num_envs=2",
+        "collector.workers=1", "collector.frames_per_batch=128", "collector.total_frames=256",
+        "optim.epochs=1", "eval.episodes=1", "eval.max_steps=16", "eval.interval=256",
+        "checkpoint.interval=256", "policy.hidden=[16]", "critic.hidden=[16]",
+        experiment="standard",
+    )  # fmt: skip
+    assert code in (0, None), stderr[-2000:]
+    assert [int(r["frames"]) for r in read_csv(tmp_path / "metrics.csv")] == [128, 256]
