@@ -136,11 +136,11 @@ def recipe(
     lines = (run_dir / "metrics.csv").read_text().strip().splitlines()
     header = lines[0].split(",")
     rows = [dict(zip(header, line.split(","), strict=True)) for line in lines[1:]]
-    first = rows[0]
-    STARTUP.setdefault(name or f"recipe U={uncertainty}", []).append(
+    first, name = rows[0], name or f"recipe U={uncertainty}"
+    STARTUP.setdefault(name, []).append(
         appeared - float(first["time_update"]) - float(first["time_sync"])
     )
-    PHASES.setdefault(name or f"recipe U={uncertainty}", []).append(
+    PHASES.setdefault(name, []).append(
         {
             phase: statistics.median(float(r[f"time_{phase}"]) for r in rows[1:] or rows)
             for phase in ("collect", "update", "sync")

@@ -59,7 +59,7 @@ def test_second_start_is_refused_and_a_killed_run_resumes(tmp_path):
         cwd=ROOT,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
-        start_new_session=True,  # its own process group, killed whole below
+        start_new_session=True,  # its own process group: SIGSTOP and SIGKILL reach all of it
     )
     try:
         wait_for_rows(tmp_path, 3, first)
