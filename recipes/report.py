@@ -12,10 +12,9 @@ y = x); and ``REPORT.md`` with a table per U and a check of each of the paper's 
 from __future__ import annotations
 
 import argparse
-import itertools
 import math
 import sys
-from dataclasses import dataclass, field
+from collections import Counter
 from pathlib import Path
 
 import matplotlib
@@ -24,10 +23,23 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
-from omegaconf import OmegaConf  # noqa: E402
 from scipy import stats as sps  # noqa: E402
 
 from recipes import stats  # noqa: E402
+from recipes.study_report import write_study_report  # noqa: E402
+from recipes.sweep_runs import (  # noqa: E402
+    SMOOTH,
+    Run,
+    discover,
+    fmt,
+    label,
+    missing_rows,
+    missing_runs,
+    per_run_section,
+    per_run_table,
+    save_figure,
+    smoothed_train,
+)
 
 # The paper's orderings (Sec. 5): chains of (U, relation, U); 1.0 is PPO.
 TEST_CLAIM = [
@@ -44,142 +56,6 @@ TRAIN_CLAIM = [
     (1.0, ">=", 0.99),
     (0.99, ">=", 0.8),
 ]
-SMOOTH = 10  # iterations in the rolling mean of training curves
-SKIP_PU = 2  # iterations 0 and 1 run at tau = 0 by construction (docs/algorithm.md, rule 6)
-
-
-@dataclass
-class Run:
-    path: Path
-    uncertainty: float
-    seed: int
-    status: str  # complete | unfinished | failed
-    total_frames: int
-    frames: int = 0
-    metrics: pd.DataFrame | None = None
-    tests: pd.DataFrame | None = None
-    notes: list[str] = field(default_factory=list)
-
-
-def label(u: float) -> str:
-    return "PPO (U=1)" if u == 1.0 else f"U={u:g}"
-
-
-def discover(sweep_dir: Path, horizon: int) -> list[Run]:
-    runs = []
-    for config_path in sorted(sweep_dir.glob("*/config.yaml")):
-        path = config_path.parent
-        cfg = OmegaConf.load(config_path)
-        run = Run(
-            path=path,
-            uncertainty=float(cfg.ue.uncertainty),
-            seed=int(cfg.seed),
-            status="unfinished",
-            total_frames=int(cfg.collector.total_frames),
-        )
-        if (path / "metrics.csv").exists() and (path / "metrics.csv").stat().st_size:
-            run.metrics = pd.read_csv(path / "metrics.csv")
-            run.frames = int(run.metrics.frames.max()) if len(run.metrics) else 0
-        if (path / "test.csv").exists() and (path / "test.csv").stat().st_size:
-            run.tests = pd.read_csv(path / "test.csv")
-        if (path / "FAILED").exists():
-            run.status = "failed"
-            run.notes.append((path / "FAILED").read_text().strip().splitlines()[0][:200])
-        elif run.frames >= run.total_frames and _final_test(run, horizon) is not None:
-            run.status = "complete"
-        else:
-            run.notes.append(f"{run.frames} of {run.total_frames} frames")
-        runs.append(run)
-    return runs
-
-
-def _final_test(run: Run, horizon: int) -> float | None:
-    if run.tests is None:
-        return None
-    rows = run.tests[(run.tests.horizon == horizon) & (run.tests.frames >= run.total_frames)]
-    return None if rows.empty else float(rows.test_return_mean.iloc[-1])
-
-
-def missing_runs(runs: list[Run], uncertainties, seeds) -> list[tuple[float, int]]:
-    present = {(r.uncertainty, r.seed) for r in runs}
-    return [(u, s) for u, s in itertools.product(uncertainties, seeds) if (u, s) not in present]
-
-
-def _missing_rows(missing: list[tuple[float, int]]) -> list[tuple[float, str, str]]:
-    """Missing runs as (U, seed label, note) rows, consecutive seeds of one U in one row."""
-    rows = []
-    for u, group in itertools.groupby(sorted(missing), key=lambda m: m[0]):
-        seeds = [s for _, s in group]
-        # a run of consecutive seeds keeps seed - position constant
-        for _, stretch in itertools.groupby(enumerate(seeds), key=lambda t: t[1] - t[0]):
-            stretch = [s for _, s in stretch]
-            first, last = stretch[0], stretch[-1]
-            if first == last:
-                rows.append((u, f"seed={first}", ""))
-            else:
-                rows.append((u, f"seeds={first}–{last}", f" ({last - first + 1} runs)"))
-    return rows
-
-
-def smoothed_train(run: Run) -> pd.Series:
-    return run.metrics.train_return.rolling(SMOOTH, min_periods=1).mean()
-
-
-def frames_to_level(run: Run, level: float) -> float:
-    reached = run.metrics.frames[smoothed_train(run) >= level]
-    return float(reached.iloc[0]) if len(reached) else math.inf
-
-
-def per_run_table(
-    runs: list[Run], horizon: int, extra_horizon: int | None, level: float
-) -> pd.DataFrame:
-    rows = []
-    for r in runs:
-        m = r.metrics
-        starts = _provenance(r.path)
-        rows.append(
-            {
-                "U": r.uncertainty,
-                "seed": r.seed,
-                "test": _final_test(r, horizon),
-                "test_extra": _final_test(r, extra_horizon) if extra_horizon else None,
-                "train_final": float(m.train_return.tail(SMOOTH).mean()),
-                "frames_to_level": frames_to_level(r, level),
-                "pu": float(m.posterior_uncertainty.iloc[SKIP_PU:].mean()),
-                "wall_min": float(m.wall_time.iloc[-1]) / 60 if "wall_time" in m else math.nan,
-                "commits": _commits(starts),
-                "cpus": _distinct(starts, "cpu", "; "),
-            }
-        )
-    return pd.DataFrame(rows)
-
-
-def _provenance(path: Path) -> pd.DataFrame:
-    """The recipe's provenance.csv, one row per start of the run (empty without one)."""
-    try:
-        return pd.read_csv(path / "provenance.csv", dtype=str)
-    except (OSError, pd.errors.EmptyDataError):
-        return pd.DataFrame()
-
-
-def _distinct(starts: pd.DataFrame, column: str, sep: str) -> str:
-    """The distinct values of a provenance column, in order of the run's starts ('' without
-    the column)."""
-    return sep.join(dict.fromkeys(starts.get(column, pd.Series(dtype=str)).dropna()))
-
-
-def _commits(starts: pd.DataFrame) -> str:
-    """The code a run ran on: ``commit`` of its provenance.csv. Files written before the
-    recipe recorded the loaded code (they have no ``head`` column) held the checkout's commit
-    at each start instead: those come back as ``head:<commit>``."""
-    commits = _distinct(starts, "commit", " ")
-    if not commits or "head" in starts:
-        return commits
-    return " ".join(f"head:{c}" for c in commits.split())
-
-
-def fmt(x: float, digits: int = 0) -> str:
-    return "—" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:,.{digits}f}"
 
 
 def check_chain(table: pd.DataFrame, column: str, claim, margin_frac: float = 0.1) -> list[str]:
@@ -215,13 +91,6 @@ def spearman_ci(x: np.ndarray, y: np.ndarray, resamples: int = 5000, seed: int =
 
 
 # --------------------------------------------------------------------------- figures
-def save(fig, out: Path, name: str) -> None:
-    fig.tight_layout()
-    for ext in ("png", "pdf"):
-        fig.savefig(out / f"{name}.{ext}", dpi=130)
-    plt.close(fig)
-
-
 def plot_training(runs: list[Run], us: list[float], out: Path) -> None:
     fig, ax = plt.subplots(figsize=(7.5, 4.5))
     for i, u in enumerate(us):
@@ -242,7 +111,7 @@ def plot_training(runs: list[Run], us: list[float], out: Path) -> None:
     ax.set_title("Training return: mean over seeds, 95 % bootstrap band")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    save(fig, out, "training_return")
+    save_figure(fig, out, "training_return")
 
 
 def plot_test(table: pd.DataFrame, us: list[float], horizon: int, out: Path) -> None:
@@ -267,7 +136,7 @@ def plot_test(table: pd.DataFrame, us: list[float], horizon: int, out: Path) -> 
     ax.set_ylabel(f"final test return (horizon {horizon})")
     ax.set_title("Test return: IQM with 95 % bootstrap CI (squares), seeds (points)")
     ax.grid(alpha=0.3, axis="y")
-    save(fig, out, "test_return")
+    save_figure(fig, out, "test_return")
 
 
 def plot_pu(table: pd.DataFrame, us: list[float], out: Path) -> None:
@@ -283,7 +152,7 @@ def plot_pu(table: pd.DataFrame, us: list[float], out: Path) -> None:
     ax.set_title("Posterior uncertainty vs U")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    save(fig, out, "posterior_uncertainty")
+    save_figure(fig, out, "posterior_uncertainty")
 
 
 # --------------------------------------------------------------------------- report
@@ -304,7 +173,7 @@ def write_report(
         lines += [f"| `{r.path.name}` | {r.status} | {'; '.join(r.notes)} |" for r in flagged]
         lines += [
             f"| U={u:g} {seeds} | missing | no run directory{note} |"
-            for u, seeds, note in _missing_rows(missing)
+            for u, seeds, note in missing_rows(missing)
         ]
         lines.append("")
     if not complete:
@@ -416,7 +285,7 @@ def write_report(
         "",
         "Figures: `training_return.png`, `test_return.png`, `posterior_uncertainty.png` (and PDF).",
     ]
-    lines += _per_run_section(table, horizon, extra)
+    lines += per_run_section(table, horizon, extra)
     plot_training(complete, us, out)
     plot_test(table, us, horizon, out)
     plot_pu(table, us, out)
@@ -494,41 +363,12 @@ def reference_section(
     return lines + [""]
 
 
-def _per_run_section(table: pd.DataFrame, horizon: int, extra: int | None) -> list[str]:
-    """One row per complete run: its numbers, training wall time and the commits it ran on."""
-    extra_col = extra and table.test_extra.notna().any()
-    head = f"| run | test return (h {horizon}) |" + (f" h {extra} |" if extra_col else "")
-    lines = [
-        "",
-        "## Per run",
-        "",
-        head + " final training return | PU | training wall time (min) | commits | CPU |",
-        "|---|---:|" + ("---:|" if extra_col else "") + "---:|---:|---:|---|---|",
-    ]
-    for row in table.sort_values(["U", "seed"]).itertuples():
-        cells = [f"U={row.U:g} seed={row.seed}", fmt(row.test, 1)]
-        if extra_col:
-            cells.append(fmt(row.test_extra, 1))
-        cells += [fmt(row.train_final, 1), f"{row.pu:.3f}", fmt(row.wall_min, 1)]
-        commits = [c.split(":", 1) if ":" in c else ("", c) for c in row.commits.split()]
-        cells.append(" ".join(f"{kind} `{c}`".strip() for kind, c in commits) or "—")
-        cells.append(row.cpus or "—")
-        lines.append("| " + " | ".join(cells) + " |")
-    if "head:" in " ".join(table.commits):
-        lines += [
-            "",
-            "`head X`: a provenance.csv from before the recipe recorded the code it loaded; X is "
-            "the checkout's commit at the run's start, which a sweep's long-lived worker need "
-            "not have been running (`+dirty` there can come from modified result files).",
-        ]
-    return lines
-
-
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("sweep_dir", type=Path)
     parser.add_argument("--out", type=Path, default=None, help="defaults to SWEEP_DIR")
-    parser.add_argument("--horizon", type=int, default=2048, help="test horizon of the main figure")
+    parser.add_argument("--horizon", type=int, default=None,
+                        help="test horizon of the main figure (default: the runs' eval.max_steps)")  # fmt: skip
     parser.add_argument("--extra-horizon", type=int, default=1000)
     parser.add_argument("--level", type=float, default=None,
                         help="training return for 'frames to reach'; default: half the best U's final")  # fmt: skip
@@ -537,14 +377,31 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seeds", type=int, default=None, help="expected seeds 0..N-1")
     parser.add_argument("--reference", type=Path, default=None,
                         help="a sweep of the same experiment to compare with, per U")  # fmt: skip
+    parser.add_argument("--tasks", nargs="*", default=None,
+                        help="several-task sweeps: the expected task folders (default: those found)")  # fmt: skip
+    parser.add_argument("--random", type=Path, default=None,
+                        help="several-task sweeps: random_baseline.py's CSV, for normalised scores")  # fmt: skip
     args = parser.parse_args(argv)
     if not args.sweep_dir.is_dir():
         sys.exit(f"error: {args.sweep_dir} is not a directory")
     runs = discover(args.sweep_dir, args.horizon)
     if not runs:
-        sys.exit(f"error: no run (*/config.yaml) under {args.sweep_dir}")
+        sys.exit(f"error: no run (*/config.yaml or */*/config.yaml) under {args.sweep_dir}")
+    args.horizon = args.horizon or Counter(r.horizon for r in runs).most_common(1)[0][0]
     us = args.uncertainties or sorted({r.uncertainty for r in runs})
     seeds = range(args.seeds) if args.seeds else sorted({r.seed for r in runs})
+    if any(r.task for r in runs):  # SWEEP_DIR/<task>/<run>/: the several-task study report
+        tasks = args.tasks or sorted({r.task for r in runs})
+        out = args.out or args.sweep_dir
+        out.mkdir(parents=True, exist_ok=True)
+        us = sorted(us, reverse=True)  # PPO first
+        print(
+            write_study_report(
+                args.sweep_dir, out, runs, tasks, us, seeds, args.horizon, args.random
+            )
+        )
+        _print_flagged(runs, [])
+        return
     missing = missing_runs(runs, us, seeds)
     level = args.level
     complete = [r for r in runs if r.status == "complete"]
@@ -572,9 +429,14 @@ def main(argv: list[str] | None = None) -> None:
             head + "\n".join(section) + "\n" + sep + tail if sep else text + "\n".join(section)
         )
     print(path)
+    _print_flagged(runs, missing)
+
+
+def _print_flagged(runs: list[Run], missing) -> None:
     for r in runs:
         if r.status != "complete":
-            print(f"flagged: {r.path.name}: {r.status} ({'; '.join(r.notes)})", file=sys.stderr)
+            name = f"{r.task}/{r.path.name}" if r.task else r.path.name
+            print(f"flagged: {name}: {r.status} ({'; '.join(r.notes)})", file=sys.stderr)
     for u, s in missing:
         print(f"flagged: U={u:g} seed={s}: missing", file=sys.stderr)
 

@@ -102,6 +102,98 @@ def probability_of_improvement_ci(
     return estimate, float(np.quantile(values, alpha)), float(np.quantile(values, 1 - alpha))
 
 
+def _interval(values: np.ndarray, confidence: float) -> tuple[float, float]:
+    alpha = (1 - confidence) / 2
+    return float(np.quantile(values, alpha)), float(np.quantile(values, 1 - alpha))
+
+
+def _resample(rng: np.random.Generator, x: np.ndarray, resamples: int) -> np.ndarray:
+    """``[resamples, len(x)]``: the runs of one task drawn with replacement, row by row."""
+    return x[rng.integers(0, x.size, size=(resamples, x.size))]
+
+
+def aggregate_ci(
+    tasks: Sequence[Sequence[float]],
+    statistic: Callable[..., np.ndarray] = iqm,
+    *,
+    confidence: float = 0.95,
+    resamples: int = 5000,
+    seed: int = 0,
+) -> tuple[float, float, float]:
+    """``statistic`` of the (normalised) scores of all runs on all tasks, with rliable's
+    stratified bootstrap: each resample draws every task's runs from that task alone.
+    Returns (estimate, low, high); no interval when a task has fewer than MIN_RUNS runs."""
+    tasks = [np.asarray(t, dtype=float) for t in tasks]
+    estimate = float(statistic(np.concatenate(tasks))) if tasks else float("nan")
+    if not tasks or min(t.size for t in tasks) < MIN_RUNS:
+        return estimate, float("nan"), float("nan")
+    rng = np.random.default_rng(seed)
+    values = statistic(np.hstack([_resample(rng, t, resamples) for t in tasks]), axis=1)
+    return (estimate, *_interval(values, confidence))
+
+
+def performance_profile(
+    tasks: Sequence[Sequence[float]],
+    thresholds: Sequence[float],
+    *,
+    confidence: float = 0.95,
+    resamples: int = 2000,
+    seed: int = 0,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The fraction of runs whose score exceeds each threshold (rliable's run-score
+    distribution: the per-task fractions averaged over tasks, so every task weighs the same),
+    with a stratified-bootstrap band. Returns (fraction, low, high), one value per threshold."""
+    tasks = [np.asarray(t, dtype=float) for t in tasks]
+    tau = np.asarray(thresholds, dtype=float)
+
+    def profile(scores: list[np.ndarray]) -> np.ndarray:  # each [..., n_task] -> [..., len(tau)]
+        return np.mean([(s[..., None] > tau).mean(axis=-2) for s in scores], axis=0)
+
+    fraction = profile(tasks)
+    if min(t.size for t in tasks) < MIN_RUNS:
+        return fraction, fraction.copy(), fraction.copy()
+    rng = np.random.default_rng(seed)
+    boot = profile([_resample(rng, t, resamples) for t in tasks])  # [resamples, len(tau)]
+    alpha = (1 - confidence) / 2
+    return fraction, np.quantile(boot, alpha, axis=0), np.quantile(boot, 1 - alpha, axis=0)
+
+
+def average_probability_of_improvement_ci(
+    xs: Sequence[Sequence[float]],
+    ys: Sequence[Sequence[float]],
+    *,
+    confidence: float = 0.95,
+    resamples: int = 5000,
+    seed: int = 0,
+) -> tuple[float, float, float]:
+    """rliable's average probability of improvement: the mean over tasks of P(X_m > Y_m),
+    task by task, with a stratified bootstrap (each task's X and Y runs resampled on their own).
+    ``xs[m]`` and ``ys[m]`` are the scores of the two algorithms on task m."""
+    xs = [np.asarray(x, dtype=float) for x in xs]
+    ys = [np.asarray(y, dtype=float) for y in ys]
+    estimate = float(np.mean([probability_of_improvement(x, y) for x, y in zip(xs, ys)]))
+    if min(a.size for a in xs + ys) < MIN_RUNS:
+        return estimate, float("nan"), float("nan")
+    rng = np.random.default_rng(seed)
+    per_task = []
+    for x, y in zip(xs, ys):
+        bx, by = _resample(rng, x, resamples)[:, :, None], _resample(rng, y, resamples)[:, None, :]
+        per_task.append(((bx > by) + 0.5 * (bx == by)).mean(axis=(1, 2)))
+    return (estimate, *_interval(np.mean(per_task, axis=0), confidence))
+
+
+def verdict_improvement(low: float, high: float) -> str:
+    """From the interval of a probability of improvement: helps when it lies above 1/2,
+    hurts when below, otherwise undecided."""
+    if np.isnan(low):
+        return "undecided (too few runs)"
+    if low > 0.5:
+        return "helps"
+    if high < 0.5:
+        return "hurts"
+    return "undecided at 95 %"
+
+
 def mean_band(
     curves: np.ndarray, *, confidence: float = 0.95, resamples: int = 2000, seed: int = 0
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -152,10 +152,10 @@ def test_per_run_table_has_wall_time_and_commits(sweep):
 
 
 def test_missing_runs_grouped_by_consecutive_seeds():
-    from recipes import report
+    from recipes import sweep_runs
 
     missing = [(0.8, 3), (0.8, 4), (0.8, 5), (0.8, 9), (1.0, 0), (0.8, 7)]
-    assert report._missing_rows(missing) == [
+    assert sweep_runs.missing_rows(missing) == [
         (0.8, "seeds=3–5", " (3 runs)"),
         (0.8, "seed=7", ""),
         (0.8, "seed=9", ""),

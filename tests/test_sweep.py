@@ -82,3 +82,48 @@ def test_a_run_is_complete_by_its_csvs_only_with_every_final_horizon(tmp_path):
     (tmp_path / "test.csv").write_text(test_rows + "512,3.0,1000\n")
     assert finished_by_tables(tmp_path, 512, [2048, 1000])
     assert not finished_by_tables(tmp_path, 1024, [2048, 1000])  # not all frames yet
+
+
+def test_standard_sweep_config_composes_the_study_grid():
+    cmd = [sys.executable, str(RECIPE), "experiment=standard_sweep", "--cfg", "hydra", "-p",
+           "hydra"]  # fmt: skip
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "seed: range(5)" in proc.stdout
+    assert "env: hopper,walker2d,halfcheetah,ant,humanoid" in proc.stdout
+    assert "ue.uncertainty: 1.0,0.99,0.96" in proc.stdout
+    assert "dir: results/mujoco-v5/runs" in proc.stdout
+    assert "subdir: ${hydra:runtime.choices.env}/u${ue.uncertainty}_seed${seed}" in proc.stdout
+
+
+def test_standard_sweep_keeps_the_standard_algorithm():
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(str(ROOT / "configs"), version_base="1.3"):
+        standard = compose("config", overrides=["experiment=standard", "env=ant"])
+        sweep_cfg = compose("config", overrides=["experiment=standard_sweep", "env=ant"])
+    # the same 8 envs per 2,048-frame batch and the same update; one core per run
+    assert standard.env.num_envs * standard.collector.workers == sweep_cfg.env.num_envs == 8
+    assert sweep_cfg.collector.workers == 1 and sweep_cfg.resume == "auto"
+    for key in ("optim", "policy", "advantage", "loss", "critic"):
+        assert sweep_cfg[key] == standard[key], key
+    # eval.workers follows collector.workers: the returns are the same for any number
+    assert {**sweep_cfg.eval, "workers": 0} == {**standard.eval, "workers": 0}
+    assert sweep_cfg.env.name == "Ant-v5" and sweep_cfg.env.max_episode_steps == 1000
+
+
+def test_standard_sweep_writes_one_folder_per_task(tmp_path):
+    proc = subprocess.run(
+        [sys.executable, str(RECIPE), "-m", "experiment=standard_sweep",
+         f"hydra.sweep.dir={tmp_path}", "hydra.launcher.n_jobs=2", "seed=0", "env=hopper,ant",
+         "ue.uncertainty=0.96", "env.num_envs=2", "collector.frames_per_batch=128",
+         "collector.total_frames=256", "optim.epochs=1", "eval.episodes=1", "eval.max_steps=16",
+         "eval.interval=256", "checkpoint.interval=256", "policy.hidden=[16]",
+         "critic.hidden=[16]", "compile.loss=false", "compile.policy=false"],
+        cwd=ROOT, capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    for task, env in (("hopper", "Hopper-v5"), ("ant", "Ant-v5")):
+        run = tmp_path / task / "u0.96_seed0"
+        assert [int(r["frames"]) for r in read_csv(run / "metrics.csv")] == [128, 256]
+        assert f"name: {env}" in (run / "config.yaml").read_text()

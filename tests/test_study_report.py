@@ -1,0 +1,166 @@
+"""The several-task study report on synthetic runs with known answers."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from scipy import stats as sps
+
+from recipes import stats
+
+ROOT = Path(__file__).resolve().parents[1]
+TOTAL, BATCH = 20_480, 2048
+RANDOM = {"Alpha-v5": 0.0, "Beta-v5": 100.0}
+# final test returns by (task, U), seeds 0-4: on alpha U = 0.99 beats every PPO run, on beta it
+# draws from the same values as PPO
+FINAL = {
+    ("alpha", 1.0): [100.0, 200.0, 300.0, 400.0, 500.0],
+    ("alpha", 0.99): [1100.0, 1200.0, 1300.0, 1400.0, 1500.0],
+    ("beta", 1.0): [200.0, 300.0, 400.0, 500.0, 600.0],
+    ("beta", 0.99): [600.0, 500.0, 400.0, 300.0, 200.0],
+}
+MISSING = ("beta", 0.99, 4)
+UNFINISHED = ("alpha", 0.99, 5)
+
+
+def write_run(root: Path, task: str, u: float, seed: int, final: float, iterations: int = 10):
+    run = root / task / f"u{u}_seed{seed}"
+    run.mkdir(parents=True)
+    env = f"{task.capitalize()}-v5"
+    (run / "config.yaml").write_text(
+        f"seed: {seed}\nue:\n  uncertainty: {u}\ncollector:\n  total_frames: {TOTAL}\n"
+        f"env:\n  name: {env}\neval:\n  max_steps: 1000\n"
+    )
+    frames = BATCH * np.arange(1, iterations + 1)
+    pd.DataFrame(
+        {"iteration": np.arange(1, iterations + 1), "frames": frames,
+         "train_return": final * frames / TOTAL, "posterior_uncertainty": np.full(iterations, u),
+         "wall_time": frames / 100.0}
+    ).to_csv(run / "metrics.csv", index=False)  # fmt: skip
+    evals = [f for f in (TOTAL // 2, TOTAL) if f <= frames[-1]]
+    pd.DataFrame(
+        {"frames": evals, "test_return_mean": [final * f / TOTAL for f in evals],
+         "test_return_std": 1.0, "test_episodes": 20, "horizon": 1000}
+    ).to_csv(run / "test.csv", index=False)  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory):
+    root = tmp_path_factory.mktemp("study")
+    runs = root / "runs"
+    for (task, u), finals in FINAL.items():
+        for seed, final in enumerate(finals):
+            if (task, u, seed) != MISSING:
+                write_run(runs, task, u, seed, final)
+    write_run(runs, *UNFINISHED, 9999.0, iterations=4)
+    pd.DataFrame(
+        {"env": list(RANDOM), "episodes": 100, "horizon": 1000, "return_mean": list(RANDOM.values())}
+    ).to_csv(root / "random.csv", index=False)  # fmt: skip
+    outs = []
+    for name in ("out", "again"):
+        out = root / name
+        cmd = [sys.executable, "recipes/report.py", str(runs), "--out", str(out), "--random",
+               str(root / "random.csv"), "--seeds", "6"]  # fmt: skip
+        proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        outs.append(out)
+    return root, outs, proc
+
+
+def expected_scores():
+    finals = {k: [v for s, v in enumerate(x) if (*k, s) != MISSING] for k, x in FINAL.items()}
+    norm = {}
+    for (task, u), x in finals.items():
+        rand = RANDOM[f"{task.capitalize()}-v5"]
+        top = sps.trim_mean(FINAL[(task, 1.0)], 0.25)
+        norm[(task, u)] = (np.asarray(x) - rand) / (top - rand)
+    return finals, norm
+
+
+def test_missing_and_unfinished_cells_are_flagged(study):
+    _, (out, _), proc = study
+    report = (out / "REPORT.md").read_text()
+    assert "| beta | U=0.99 | 4 | missing | no run directory |" in report
+    assert "| alpha | U=0.99 | 5 | unfinished | 8192 of 20480 frames |" in report
+    assert "| beta | 5/6 | 4/6 |" in report and "| alpha | 5/6 | 5/6 |" in report
+    assert "flagged: alpha/u0.99_seed5: unfinished" in proc.stderr
+
+
+def test_aggregate_iqm_and_mean_of_normalised_scores(study):
+    _, (out, _), _ = study
+    report = (out / "REPORT.md").read_text()
+    _, norm = expected_scores()
+    for u, name in ((1.0, "PPO (U=1)"), (0.99, "U=0.99")):
+        pooled = np.concatenate([norm[("alpha", u)], norm[("beta", u)]])
+        iqm_ci = stats.aggregate_ci([norm[("alpha", u)], norm[("beta", u)]], stats.iqm)
+        assert iqm_ci[0] == pytest.approx(sps.trim_mean(pooled, 0.25))
+        mean_ci = stats.aggregate_ci([norm[("alpha", u)], norm[("beta", u)]], np.mean)
+        row = (
+            f"| {name} | {len(pooled)} | {iqm_ci[0]:.2f} [{iqm_ci[1]:.2f}, {iqm_ci[2]:.2f}] | "
+            f"{pooled.mean():.2f} [{mean_ci[1]:.2f}, {mean_ci[2]:.2f}] |"
+        )
+        assert row in report, row
+    per_run = pd.read_csv(out / "per_run.csv")
+    ppo_alpha = per_run[(per_run.task == "alpha") & (per_run.U == 1.0)].normalised
+    np.testing.assert_allclose(sorted(ppo_alpha), np.array([100, 200, 300, 400, 500]) / 300)
+
+
+def test_probability_of_improvement_per_task_and_averaged(study):
+    _, (out, _), _ = study
+    report = (out / "REPORT.md").read_text()
+    finals, _ = expected_scores()
+    # alpha: every U = 0.99 run beats every PPO run
+    low, high = stats.bootstrap_ci(finals[("alpha", 0.99)])
+    assert (
+        f"| alpha | U=0.99 | 5 | 1,300 [{low:,.0f}, {high:,.0f}] | 1,300 ± 158 | 4.33 |" in report
+    )
+    alpha_row = next(
+        line for line in report.splitlines() if line.startswith("| alpha | U=0.99 | 5 | 1,")
+    )
+    assert "| 1.00 [1.00, 1.00] |" in alpha_row and alpha_row.endswith("| helps |")
+    # beta: [600 .. 300] against [200 .. 600], counted by hand: 10 wins and 4 ties of 20 pairs
+    beta = stats.probability_of_improvement(finals[("beta", 0.99)], finals[("beta", 1.0)])
+    assert beta == pytest.approx((10 + 0.5 * 4) / 20)
+    beta_row = next(
+        line for line in report.splitlines() if line.startswith("| beta | U=0.99 | 4 | 450 [")
+    )
+    assert f"| {beta:.2f} [" in beta_row and beta_row.endswith("| undecided at 95 % |")
+    average = stats.average_probability_of_improvement_ci(
+        [finals[("alpha", 0.99)], finals[("beta", 0.99)]],
+        [finals[("alpha", 1.0)], finals[("beta", 1.0)]],
+    )
+    assert average[0] == pytest.approx((1.0 + beta) / 2)
+    agg_row = next(line for line in report.splitlines() if line.startswith("| U=0.99 | 9 |"))
+    assert f"| {average[0]:.2f} [{average[1]:.2f}, {average[2]:.2f}] | helps |" in agg_row
+    assert (
+        "- U=0.99 against PPO: overall **helps**; alpha: helps; beta: undecided at 95 %." in report
+    )
+
+
+def test_figures_and_tables_regenerate_byte_for_byte(study):
+    _, (out, again), _ = study
+    names = sorted(p.name for p in out.iterdir())
+    for figure in ("learning_curves", "final_test_return", "aggregate", "performance_profile",
+                   "probability_of_improvement"):  # fmt: skip
+        assert f"{figure}.png" in names and f"{figure}.pdf" in names
+    assert names == sorted(p.name for p in again.iterdir())
+    for name in names:
+        assert (out / name).read_bytes() == (again / name).read_bytes(), name
+
+
+def test_stratified_bootstrap_resamples_within_each_task():
+    # two tasks far apart: a pooled (unstratified) resample would mix them and could draw all
+    # runs from one task; stratified, every resample keeps 5 runs of each, so the mean is fixed
+    tasks = [np.zeros(5), np.full(5, 10.0)]
+    est, low, high = stats.aggregate_ci(tasks, np.mean)
+    assert est == low == high == 5.0
+    fraction, low, high = stats.performance_profile(tasks, [-1.0, 5.0, 20.0])
+    np.testing.assert_allclose(fraction, [1.0, 0.5, 0.0])
+    np.testing.assert_allclose(low, fraction) and np.testing.assert_allclose(high, fraction)
+    # a task with fewer than MIN_RUNS runs gets no interval
+    assert np.isnan(stats.aggregate_ci([np.zeros(2), np.ones(5)])[1])
