@@ -243,3 +243,45 @@ def test_standard_experiment_composes_and_trains_on_each_task(recipe_module, tmp
     )  # fmt: skip
     assert code in (0, None), stderr[-2000:]
     assert [int(r["frames"]) for r in read_csv(tmp_path / "metrics.csv")] == [128, 256]
+
+
+@pytest.mark.parametrize("task", ["hopper", "walker2d", "halfcheetah", "ant", "humanoid"])
+def test_every_loss_and_experiment_takes_a_step_on_each_task(task):
+    """The recipe's own factories, for each loss x experiment on the task: a gated rollout,
+    GAE and one backward pass of the loss give finite values and a gradient on the actor."""
+    from hydra import compose, initialize_config_dir
+    from torchrl.objectives.value import GAE
+
+    from recipes.factories import make_env, make_loss, make_models
+    from torchrl_ue import ThresholdScheduler, UncertaintyGate
+
+    losses = ("clip_ppo", "klpen_ppo", "a2c", "reinforce")
+    with initialize_config_dir(str(ROOT / "configs"), version_base="1.3"):
+        cfgs = {
+            (experiment, loss): compose(
+                "config", overrides=[f"experiment={experiment}", f"env={task}", f"loss={loss}"]
+            )  # fmt: skip
+            for experiment in ("paper", "standard")
+            for loss in losses
+        }
+    env = make_env(cfgs[("paper", "clip_ppo")].env.name, 2, 8, seed=0)
+    try:
+        for experiment in ("paper", "standard"):
+            torch.manual_seed(0)
+            actor, critic, _ = make_models(cfgs[(experiment, "clip_ppo")])  # the same per loss
+            gate = UncertaintyGate(actor)
+            scheduler = ThresholdScheduler(gate, uncertainty=0.9)
+            with torch.no_grad():  # as in the collector and the recipe
+                batch = scheduler(env.rollout(8, gate, break_when_any_done=False))
+                GAE(gamma=0.99, lmbda=0.95, value_network=critic)(batch)
+            for loss_name in losses:
+                actor.zero_grad(set_to_none=True)
+                loss = make_loss(cfgs[(experiment, loss_name)].loss, actor, critic)
+                terms = loss(batch.reshape(-1))
+                total = sum(v for k, v in terms.items() if k.startswith("loss_"))
+                assert torch.isfinite(total), (experiment, loss_name, terms)
+                total.backward()
+                grads = [p.grad for p in actor.parameters() if p.grad is not None]
+                assert grads and any(g.abs().sum() > 0 for g in grads), (experiment, loss_name)
+    finally:
+        env.close()
