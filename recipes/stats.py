@@ -14,6 +14,11 @@ from scipy import stats as sps
 MIN_RUNS = 3  # fewer runs per group: no interval (a bootstrap of 1-2 values means nothing)
 
 
+def _interval(values: np.ndarray, confidence: float) -> tuple[float, float]:
+    alpha = (1 - confidence) / 2
+    return float(np.quantile(values, alpha)), float(np.quantile(values, 1 - alpha))
+
+
 def iqm(x: Sequence[float], axis: int | None = None):
     """Interquartile mean: the mean of the middle 50 % (``scipy.stats.trim_mean(x, 0.25)``).
 
@@ -45,8 +50,7 @@ def bootstrap_ci(
     rng = np.random.default_rng(seed)
     idx = rng.integers(0, x.size, size=(resamples, x.size))
     values = statistic(x[idx], axis=1)  # one statistic per resample, vectorised
-    alpha = (1 - confidence) / 2
-    return float(np.quantile(values, alpha)), float(np.quantile(values, 1 - alpha))
+    return _interval(values, confidence)
 
 
 def difference_ci(
@@ -68,8 +72,7 @@ def difference_ci(
     ix = rng.integers(0, x.size, size=(resamples, x.size))
     iy = rng.integers(0, y.size, size=(resamples, y.size))
     values = statistic(x[ix], axis=1) - statistic(y[iy], axis=1)
-    alpha = (1 - confidence) / 2
-    return estimate, float(np.quantile(values, alpha)), float(np.quantile(values, 1 - alpha))
+    return (estimate, *_interval(values, confidence))
 
 
 def probability_of_improvement(x: Sequence[float], y: Sequence[float]) -> float:
@@ -98,13 +101,7 @@ def probability_of_improvement_ci(
     iy = rng.integers(0, y.size, size=(resamples, y.size))
     xs, ys = x[ix][:, :, None], y[iy][:, None, :]  # [resamples, n, 1] vs [resamples, 1, m]
     values = ((xs > ys) + 0.5 * (xs == ys)).mean(axis=(1, 2))
-    alpha = (1 - confidence) / 2
-    return estimate, float(np.quantile(values, alpha)), float(np.quantile(values, 1 - alpha))
-
-
-def _interval(values: np.ndarray, confidence: float) -> tuple[float, float]:
-    alpha = (1 - confidence) / 2
-    return float(np.quantile(values, alpha)), float(np.quantile(values, 1 - alpha))
+    return (estimate, *_interval(values, confidence))
 
 
 def _resample(rng: np.random.Generator, x: np.ndarray, resamples: int) -> np.ndarray:
