@@ -26,7 +26,15 @@ import numpy as np
 import pandas as pd
 
 from recipes import stats
-from recipes.sweep_runs import Run, fmt, label, per_run_section, per_run_table, save_figure
+from recipes.sweep_runs import (
+    Run,
+    fmt,
+    label,
+    missing_rows,
+    per_run_section,
+    per_run_table,
+    save_figure,
+)
 
 PPO = 1.0
 # Published PPO test returns at 1M frames (earlier MuJoCo versions: v3 for the SB3 zoo, v4 for
@@ -48,21 +56,22 @@ def load_random(path: Path | None) -> dict[str, float]:
 
 
 def coverage(runs: list[Run], tasks, us, seeds) -> tuple[pd.DataFrame, list[str]]:
-    """Complete runs per (task, U) cell, and one line per run that is not complete or missing."""
+    """Complete runs per (task, U) cell, and the rows of a table of the runs that are not
+    complete (one row each) or missing (consecutive seeds of a cell in one row)."""
     by_key = {(r.task, r.uncertainty, r.seed): r for r in runs}
     counts, flagged = {}, []
     for task, u in itertools.product(tasks, us):
-        counts[(task, u)] = sum(
-            by_key.get((task, u, s)) is not None and by_key[(task, u, s)].status == "complete"
-            for s in seeds
-        )
-        for s in seeds:
-            run = by_key.get((task, u, s))
-            if run is None:
-                flagged.append(f"| {task} | {label(u)} | {s} | missing | no run directory |")
-            elif run.status != "complete":
+        cell = [by_key.get((task, u, s)) for s in seeds]
+        counts[(task, u)] = sum(r is not None and r.status == "complete" for r in cell)
+        for s, run in zip(seeds, cell):
+            if run is not None and run.status != "complete":
                 note = "; ".join(run.notes)
                 flagged.append(f"| {task} | {label(u)} | {s} | {run.status} | {note} |")
+        missing = [(u, s) for s, run in zip(seeds, cell) if run is None]
+        flagged += [
+            f"| {task} | {label(u)} | {which.split('=')[1]} | missing | no run directory{n} |"
+            for _, which, n in missing_rows(missing)
+        ]
     table = pd.DataFrame(
         [[counts[(t, u)] for u in us] for t in tasks], index=tasks, columns=[label(u) for u in us]
     )
@@ -223,15 +232,20 @@ def write_study_report(
 ) -> Path:
     random = load_random(random_path)
     counts, flagged = coverage(runs, tasks, us, seeds)
+    grid = set(itertools.product(tasks, us, seeds))
+    runs = [r for r in runs if (r.task, r.uncertainty, r.seed) in grid]  # outside it: not counted
     complete = [r for r in runs if r.status == "complete"]
+    expected = len(grid)
     lines = [
         f"# PPO-UE study report: `{sweep_dir}`",
         "",
         f"Tasks: {', '.join(tasks)}. U: {', '.join(f'{u:g}' for u in us)} (1 is PPO). "
         f"Seeds expected per cell: {len(seeds)}. Final test return at horizon {horizon}.",
         "",
-        f"Runs: {len(complete)} complete of {len(tasks) * len(us) * len(seeds)} expected; "
-        f"{len(flagged)} flagged below. Only complete runs enter the statistics.",
+        f"Runs: {len(complete)} complete of {expected} expected, "
+        f"{sum(r.status == 'unfinished' for r in runs)} unfinished, "
+        f"{sum(r.status == 'failed' for r in runs)} failed, "
+        f"{expected - len(runs)} missing. Only complete runs enter the statistics.",
         "",
         "Statistics (rliable, Agarwal et al. 2021): interquartile mean (IQM) with 95 % "
         "percentile-bootstrap CIs (5,000 resamples; over several tasks the bootstrap is "

@@ -85,8 +85,10 @@ def expected_scores():
 def test_missing_and_unfinished_cells_are_flagged(study):
     _, (out, _), proc = study
     report = (out / "REPORT.md").read_text()
-    assert "| beta | U=0.99 | 4 | missing | no run directory |" in report
+    assert "| beta | U=0.99 | 4–5 | missing | no run directory (2 runs) |" in report
     assert "| alpha | U=0.99 | 5 | unfinished | 8192 of 20480 frames |" in report
+    assert "Runs: 19 complete of 24 expected, 1 unfinished, 0 failed, 4 missing." in report
+    assert "| beta | PPO (U=1) | 5 | missing | no run directory |" in report
     assert "| beta | 5/6 | 4/6 |" in report and "| alpha | 5/6 | 5/6 |" in report
     assert "flagged: alpha/u0.99_seed5: unfinished" in proc.stderr
 
