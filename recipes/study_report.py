@@ -206,12 +206,12 @@ def _ci(est: float, low: float, high: float, digits: int = 0) -> str:
     return f"{fmt(est, digits)} [{fmt(low, digits)}, {fmt(high, digits)}]"
 
 
-def _published(task_env: str, ours: np.ndarray) -> str:
+def _published(task_env: str, center: float, low: float, high: float) -> str:
+    """Our PPO's IQM and its CI against each published number for the task."""
     stem = task_env.split("-v")[0]
     entries = PUBLISHED.get(stem)
     if not entries:
         return "no published PPO number at 1M frames in this table"
-    center, (low, high) = stats.iqm(ours), stats.bootstrap_ci(ours)
     parts = []
     for source, value, sd in entries:
         text = f"{source} {value:,.0f}" + (f" ± {sd:,.0f}" if sd else "")
@@ -378,10 +378,9 @@ def write_study_report(
     for task in present:
         ppo = scores(table, [task], PPO)[0]
         if len(ppo):
-            env = constants[task][0]
+            ours = (stats.iqm(ppo), *stats.bootstrap_ci(ppo))
             lines.append(
-                f"| {task} | {_ci(stats.iqm(ppo), *stats.bootstrap_ci(ppo))} ({len(ppo)}) | "
-                f"{_published(env, ppo)} |"
+                f"| {task} | {_ci(*ours)} ({len(ppo)}) | {_published(constants[task][0], *ours)} |"
             )
     lines += [
         "",
