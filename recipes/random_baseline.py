@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+import gymnasium
 import pandas as pd
 import torch
 from torchrl.envs.utils import RandomPolicy
@@ -38,6 +39,13 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=None, help="CSV to write the rows to")
     args = parser.parse_args(argv)
+    if args.episodes < 1 or args.max_steps < 1:
+        parser.error("--episodes and --max-steps must be at least 1")
+    for name in args.env:
+        try:
+            gymnasium.spec(name)
+        except gymnasium.error.Error as error:
+            parser.error(f"--env {name}: {error}")
     rows = []
     for name in args.env:
         returns = random_returns(name, args.episodes, args.max_steps, args.seed)
