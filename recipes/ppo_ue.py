@@ -12,6 +12,19 @@ collector's postproc: PU of the batch, next threshold, snapshot of the policy)
 
 from __future__ import annotations
 
+import multiprocessing
+import multiprocessing.forkserver
+
+if __name__ == "__main__":
+    # MultiSyncCollector's workers fork from a server process that imports torch, TorchRL and
+    # the envs while this process imports the same, instead of each spawned worker importing
+    # them again after the trainer has. Unlike plain fork, the workers do not inherit the
+    # trainer's threads or open files. Set only when run as a script: an importer keeps its
+    # own start method.
+    multiprocessing.set_start_method("forkserver")
+    multiprocessing.set_forkserver_preload(["recipes.factories"])
+    multiprocessing.forkserver.ensure_running()
+
 import math
 import sys
 import time

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import random
 import subprocess
 import sys
@@ -71,6 +72,58 @@ def test_sigkill_at_random_moments_then_resume(tmp_path):
         state = torch.load(run_dir / "checkpoint.pt", weights_only=False)
         assert state["frames"] == 4096 and int(state["scheduler"]["k"]) == 16
     assert interrupted >= 2  # most kills landed while the run was working
+
+
+def _descendants(root: int) -> dict[int, bytes]:
+    """The processes below ``root`` (children, their children, ...) with their command lines."""
+    parents, cmdlines = {}, {}
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as f:
+                    parents[int(entry)] = int(f.read().rsplit(")", 1)[1].split()[1])
+                with open(f"/proc/{entry}/cmdline", "rb") as f:
+                    cmdlines[int(entry)] = f.read().replace(b"\0", b" ")
+            except (OSError, IndexError, ValueError):
+                continue
+    found, frontier = set(), [root]
+    while frontier:
+        pid = frontier.pop()
+        children = {c for c, p in parents.items() if p == pid} - found
+        found |= children
+        frontier.extend(children)
+    return {pid: cmdlines.get(pid, b"") for pid in found}
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_no_process_outlives_a_killed_trainer(tmp_path):
+    overrides = ("collector.workers=2", "eval.workers=2", "collector.total_frames=1000000")
+    proc = subprocess.Popen(
+        recipe_command(tmp_path, *overrides),
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    metrics = tmp_path / "metrics.csv"
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and proc.poll() is None:
+            if metrics.exists() and read_csv(metrics):
+                break  # the collector's workers have delivered a batch
+            time.sleep(0.2)
+        assert proc.poll() is None, "the run ended before it could be killed"
+        below = _descendants(proc.pid)
+    finally:
+        proc.kill()  # SIGKILL: no cleanup in the trainer
+        proc.wait()
+    # run as a script, the collector's workers fork from a forkserver (start-up), the
+    # evaluation workers are spawned
+    assert any(b"multiprocessing.forkserver" in cmd for cmd in below.values()), below
+    assert any(b"spawn_main" in cmd for cmd in below.values()), below
+    deadline = time.monotonic() + 15
+    while time.monotonic() < deadline and any(os.path.exists(f"/proc/{p}") for p in below):
+        time.sleep(0.2)
+    assert [p for p in below if os.path.exists(f"/proc/{p}")] == []
 
 
 def test_resumed_run_matches_uninterrupted_run_up_to_the_checkpoint(tmp_path):
