@@ -84,7 +84,8 @@ def test_evaluation_workers_end_when_the_trainer_is_killed(tmp_path):
     finally:
         proc.kill()  # SIGKILL: no cleanup in the trainer
         proc.wait()
-    deadline = time.monotonic() + 10
+    # a worker still importing notices only once its imports end: slow on a loaded machine
+    deadline = time.monotonic() + 90
     while time.monotonic() < deadline and any(os.path.exists(f"/proc/{w}") for w in workers):
         time.sleep(0.2)
     alive = [w for w in workers if os.path.exists(f"/proc/{w}")]

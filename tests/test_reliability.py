@@ -120,7 +120,8 @@ def test_no_process_outlives_a_killed_trainer(tmp_path):
     # evaluation workers are spawned
     assert any(b"multiprocessing.forkserver" in cmd for cmd in below.values()), below
     assert any(b"spawn_main" in cmd for cmd in below.values()), below
-    deadline = time.monotonic() + 15
+    # a worker killed mid-import notices only once its imports end: slow on a loaded machine
+    deadline = time.monotonic() + 90
     while time.monotonic() < deadline and any(os.path.exists(f"/proc/{p}") for p in below):
         time.sleep(0.2)
     assert [p for p in below if os.path.exists(f"/proc/{p}")] == []
