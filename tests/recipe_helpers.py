@@ -6,6 +6,7 @@ import contextlib
 import csv
 import importlib.util
 import io
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -30,6 +31,27 @@ def run_recipe(run_dir: Path, *overrides: str, check: bool = True) -> subprocess
     if check and proc.returncode != 0:
         raise AssertionError(f"recipe failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
     return proc
+
+
+def process_tree(root: int) -> dict[int, bytes]:
+    """The processes below ``root`` (children, their children, ...) with their command lines."""
+    parents, cmdlines = {}, {}
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as f:
+                    parents[int(entry)] = int(f.read().rsplit(")", 1)[1].split()[1])
+                with open(f"/proc/{entry}/cmdline", "rb") as f:
+                    cmdlines[int(entry)] = f.read().replace(b"\0", b" ")
+            except (OSError, IndexError, ValueError):
+                continue
+    found, frontier = set(), [root]
+    while frontier:
+        pid = frontier.pop()
+        children = {c for c, p in parents.items() if p == pid} - found
+        found |= children
+        frontier.extend(children)
+    return {pid: cmdlines.get(pid, b"") for pid in found}
 
 
 def load_recipe_module():

@@ -13,7 +13,7 @@ from hydra import compose, initialize_config_dir
 
 from recipes.evaluation import Evaluator, _blocks
 from recipes.factories import make_actor, make_env, make_obs_norm
-from tests.recipe_helpers import ROOT, recipe_command
+from tests.recipe_helpers import ROOT, process_tree, recipe_command
 
 
 def test_blocks_partition_the_episodes_contiguously():
@@ -45,24 +45,6 @@ def test_episodes_over_several_processes_give_the_returns_of_one(workers):
     torch.testing.assert_close(results[workers], results[1], rtol=0, atol=1e-4)
 
 
-def _spawned_children(pid: int) -> set[int]:
-    """The multiprocessing-spawned processes whose parent is ``pid``."""
-    found = set()
-    for entry in os.listdir("/proc"):
-        if not entry.isdigit():
-            continue
-        try:
-            with open(f"/proc/{entry}/stat") as f:
-                ppid = int(f.read().rsplit(")", 1)[1].split()[1])
-            with open(f"/proc/{entry}/cmdline", "rb") as f:
-                spawned = b"spawn_main" in f.read()
-        except (OSError, IndexError, ValueError):
-            continue
-        if ppid == pid and spawned:
-            found.add(int(entry))
-    return found
-
-
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_evaluation_workers_end_when_the_trainer_is_killed(tmp_path):
     proc = subprocess.Popen(
@@ -79,7 +61,8 @@ def test_evaluation_workers_end_when_the_trainer_is_killed(tmp_path):
         deadline, workers = time.monotonic() + 60, set()
         while not workers and time.monotonic() < deadline and proc.poll() is None:
             time.sleep(0.2)
-            workers = _spawned_children(proc.pid)  # started with the run, before any evaluation
+            # spawned with the run, before any evaluation
+            workers = {p for p, cmd in process_tree(proc.pid).items() if b"spawn_main" in cmd}
         assert workers, "no evaluation worker was started"
     finally:
         proc.kill()  # SIGKILL: no cleanup in the trainer

@@ -14,6 +14,7 @@ from torchrl.envs import Transform
 
 from tests.recipe_helpers import (  # noqa: F401
     ROOT,
+    process_tree,
     read_csv,
     recipe_command,
     recipe_module,
@@ -74,27 +75,6 @@ def test_sigkill_at_random_moments_then_resume(tmp_path):
     assert interrupted >= 2  # most kills landed while the run was working
 
 
-def _descendants(root: int) -> dict[int, bytes]:
-    """The processes below ``root`` (children, their children, ...) with their command lines."""
-    parents, cmdlines = {}, {}
-    for entry in os.listdir("/proc"):
-        if entry.isdigit():
-            try:
-                with open(f"/proc/{entry}/stat") as f:
-                    parents[int(entry)] = int(f.read().rsplit(")", 1)[1].split()[1])
-                with open(f"/proc/{entry}/cmdline", "rb") as f:
-                    cmdlines[int(entry)] = f.read().replace(b"\0", b" ")
-            except (OSError, IndexError, ValueError):
-                continue
-    found, frontier = set(), [root]
-    while frontier:
-        pid = frontier.pop()
-        children = {c for c, p in parents.items() if p == pid} - found
-        found |= children
-        frontier.extend(children)
-    return {pid: cmdlines.get(pid, b"") for pid in found}
-
-
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_no_process_outlives_a_killed_trainer(tmp_path):
     overrides = ("collector.workers=2", "eval.workers=2", "collector.total_frames=1000000")
@@ -112,7 +92,7 @@ def test_no_process_outlives_a_killed_trainer(tmp_path):
                 break  # the collector's workers have delivered a batch
             time.sleep(0.2)
         assert proc.poll() is None, "the run ended before it could be killed"
-        below = _descendants(proc.pid)
+        below = process_tree(proc.pid)
     finally:
         proc.kill()  # SIGKILL: no cleanup in the trainer
         proc.wait()
