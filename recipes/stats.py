@@ -104,6 +104,34 @@ def probability_of_improvement_ci(
     return (estimate, *_interval(values, confidence))
 
 
+def rank_test(x: Sequence[float], y: Sequence[float]) -> float:
+    """Two-sided p-value of the exact permutation test of P(X > Y) = 1/2 (the Mann-Whitney
+    test, ties counted half): the share of the C(n + m, n) splits of the pooled runs whose
+    probability of improvement lies at least as far from 1/2 as the observed one.
+
+    The bootstrap interval of a probability of improvement shrinks to a point when the runs do
+    not overlap, however few they are; this test says how likely that is under no effect
+    (3 runs against 3 with no overlap: p = 2 / 20).
+
+    >>> round(rank_test([1, 2, 3], [4, 5, 6]), 4)
+    0.1
+    >>> round(rank_test(range(5), range(10, 15)), 4)
+    0.0079
+    """
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    if x.size == 0 or y.size == 0:
+        return float("nan")
+
+    def statistic(a: np.ndarray, b: np.ndarray, axis: int) -> np.ndarray:
+        a, b = np.moveaxis(a, axis, -1)[..., :, None], np.moveaxis(b, axis, -1)[..., None, :]
+        return ((a > b) + 0.5 * (a == b)).mean(axis=(-2, -1)) - 0.5
+
+    result = sps.permutation_test(
+        (x, y), statistic, permutation_type="independent", vectorized=True, n_resamples=np.inf
+    )
+    return float(result.pvalue)
+
+
 def _resample(rng: np.random.Generator, x: np.ndarray, resamples: int) -> np.ndarray:
     """``[resamples, len(x)]``: the runs of one task drawn with replacement, row by row."""
     return x[rng.integers(0, x.size, size=(resamples, x.size))]
@@ -179,11 +207,14 @@ def average_probability_of_improvement_ci(
     return (estimate, *_interval(np.mean(per_task, axis=0), confidence))
 
 
-def verdict_improvement(low: float, high: float) -> str:
+def verdict_improvement(low: float, high: float, p: float | None = None) -> str:
     """From the interval of a probability of improvement: helps when it lies above 1/2,
-    hurts when below, otherwise undecided."""
+    hurts when below, otherwise undecided. Given the rank test's ``p`` (``rank_test``), a
+    verdict also needs p < 0.05."""
     if np.isnan(low):
         return "undecided (too few runs)"
+    if p is not None and p >= 0.05 and (low > 0.5 or high < 0.5):
+        return f"undecided at 95 % (rank test p = {p:.2f})"
     if low > 0.5:
         return "helps"
     if high < 0.5:

@@ -252,7 +252,10 @@ def write_study_report(
         "stratified: each task's runs are resampled within the task); probability of improvement "
         "P(X > Y) + P(X = Y) / 2 over all pairs of runs, averaged over tasks for the aggregate. "
         f"No CI with fewer than {stats.MIN_RUNS} runs in a cell. Verdict: **helps** when the CI "
-        "of P(improvement over PPO) lies above 0.5, **hurts** when below, else undecided.",
+        "of P(improvement over PPO) lies above 0.5, **hurts** when below, else undecided; per "
+        "task it also needs the exact two-sided rank (Mann-Whitney permutation) test of "
+        "P(improvement) = 0.5 at p < 0.05, since a bootstrap CI shrinks to a point whenever "
+        "the runs do not overlap (with 3 runs against 3 that happens by chance with p = 0.10).",
         "",
         "## Coverage: complete runs per cell",
         "",
@@ -287,21 +290,21 @@ def write_study_report(
     lines += [f"| {t} | {constants[t][0]} | {fmt(constants[t][1], 1)} | {fmt(constants[t][2], 1)} |"
               for t in present]  # fmt: skip
 
-    improvement = {}
+    improvement, rank_p = {}, {}
     lines += [
         "",
         f"## Per task (final test return, horizon {horizon})",
         "",
         "| task | U | runs | IQM [95 % CI] | mean ± std | normalised IQM | "
-        "P(improvement over PPO) [95 % CI] | IQM − PPO's [95 % CI] | verdict |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---|",
+        "P(improvement over PPO) [95 % CI] | rank test p | IQM − PPO's [95 % CI] | verdict |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
     for task in present:
         ppo = scores(table, [task], PPO)[0]
         for u in us:
             x = scores(table, [task], u)[0]
             if not len(x):
-                lines.append(f"| {task} | {label(u)} | 0 | — | — | — | — | — | no runs |")
+                lines.append(f"| {task} | {label(u)} | 0 | — | — | — | — | — | — | no runs |")
                 continue
             sd = fmt(x.std(ddof=1), 0) if len(x) > 1 else "—"
             norm = scores(table, [task], u, "normalised")[0]
@@ -310,10 +313,11 @@ def write_study_report(
             if u != PPO and len(ppo):
                 poi = stats.probability_of_improvement_ci(x, ppo)
                 improvement[(task, u)] = poi
-                cells += [_ci(*poi, 2), _ci(*stats.difference_ci(x, ppo)),
-                          stats.verdict_improvement(poi[1], poi[2])]  # fmt: skip
+                rank_p[(task, u)] = stats.rank_test(x, ppo)
+                cells += [_ci(*poi, 2), fmt(rank_p[(task, u)], 3), _ci(*stats.difference_ci(x, ppo)),
+                          stats.verdict_improvement(*poi[1:], rank_p[(task, u)])]  # fmt: skip
             else:
-                cells += ["—", "—", "—"]
+                cells += ["—", "—", "—", "—"]
             lines.append(f"| {task} | {label(u)} | {len(x)} | " + " | ".join(cells) + " |")
 
     aggregates = {}
@@ -355,7 +359,7 @@ def write_study_report(
     lines += ["", "## Verdicts", ""]
     for u in challengers:
         per_task = [
-            f"{t}: {stats.verdict_improvement(*improvement[(t, u)][1:])}"
+            f"{t}: {stats.verdict_improvement(*improvement[(t, u)][1:], rank_p[(t, u)])}"
             for t in present
             if (t, u) in improvement
         ]

@@ -124,7 +124,8 @@ def test_probability_of_improvement_per_task_and_averaged(study):
     alpha_row = next(
         line for line in report.splitlines() if line.startswith("| alpha | U=0.99 | 5 | 1,")
     )
-    assert "| 1.00 [1.00, 1.00] |" in alpha_row and alpha_row.endswith("| helps |")
+    # 5 runs against 5 with no overlap: the rank test's p is 2 / C(10, 5)
+    assert "| 1.00 [1.00, 1.00] | 0.008 |" in alpha_row and alpha_row.endswith("| helps |")
     # beta: [600 .. 300] against [200 .. 600], counted by hand: 10 wins and 4 ties of 20 pairs
     beta = stats.probability_of_improvement(finals[("beta", 0.99)], finals[("beta", 1.0)])
     assert beta == pytest.approx((10 + 0.5 * 4) / 20)
@@ -166,3 +167,23 @@ def test_stratified_bootstrap_resamples_within_each_task():
     np.testing.assert_allclose(low, fraction) and np.testing.assert_allclose(high, fraction)
     # a task with fewer than MIN_RUNS runs gets no interval
     assert np.isnan(stats.aggregate_ci([np.zeros(2), np.ones(5)])[1])
+
+
+def test_rank_test_keeps_a_point_interval_from_three_runs_undecided():
+    # 3 runs against 3 with no overlap: the bootstrap interval of P(improvement) is the point 0,
+    # but 2 of the C(6, 3) = 20 splits of the pooled runs are as extreme (p = 0.1)
+    gated, ppo = [1.0, 2.0, 3.0], [4.0, 5.0, 6.0]
+    est, low, high = stats.probability_of_improvement_ci(gated, ppo)
+    assert est == low == high == 0.0
+    p = stats.rank_test(gated, ppo)
+    assert p == pytest.approx(2 / 20)
+    assert stats.verdict_improvement(low, high) == "hurts"
+    assert stats.verdict_improvement(low, high, p) == "undecided at 95 % (rank test p = 0.10)"
+    # the same separation with 5 runs each is decided: p = 2 / C(10, 5)
+    p5 = stats.rank_test([1, 2, 3, 4, 5], [6, 7, 8, 9, 10])
+    assert p5 == pytest.approx(2 / 252)
+    assert stats.verdict_improvement(0.0, 0.0, p5) == "hurts"
+    assert stats.verdict_improvement(0.9, 1.0, p5) == "helps"
+    # ties count half, and the same runs on both sides are no evidence at all
+    assert stats.rank_test([1, 1, 2], [1, 1, 2]) == pytest.approx(1.0)
+    assert stats.verdict_improvement(0.3, 0.7, 0.5) == "undecided at 95 %"
