@@ -75,12 +75,19 @@ def difference_ci(
     return (estimate, *_interval(values, confidence))
 
 
+def _improvement(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """P(X > Y) + P(X = Y) / 2 over all pairs of runs along the last axis: ``x`` ``[..., n]``
+    against ``y`` ``[..., m]`` gives ``[...]``."""
+    x, y = x[..., :, None], y[..., None, :]
+    return ((x > y) + 0.5 * (x == y)).mean(axis=(-2, -1))
+
+
 def probability_of_improvement(x: Sequence[float], y: Sequence[float]) -> float:
     """P(X > Y) + P(X = Y) / 2 over all pairs of runs (the Mann-Whitney U statistic / (n m))."""
-    x, y = np.asarray(x, dtype=float)[:, None], np.asarray(y, dtype=float)[None, :]
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
     if x.size == 0 or y.size == 0:
         return float("nan")
-    return float(((x > y) + 0.5 * (x == y)).mean())
+    return float(_improvement(x, y))
 
 
 def probability_of_improvement_ci(
@@ -99,8 +106,7 @@ def probability_of_improvement_ci(
     rng = np.random.default_rng(seed)
     ix = rng.integers(0, x.size, size=(resamples, x.size))
     iy = rng.integers(0, y.size, size=(resamples, y.size))
-    xs, ys = x[ix][:, :, None], y[iy][:, None, :]  # [resamples, n, 1] vs [resamples, 1, m]
-    values = ((xs > ys) + 0.5 * (xs == ys)).mean(axis=(1, 2))
+    values = _improvement(x[ix], y[iy])  # [resamples, n] against [resamples, m]
     return (estimate, *_interval(values, confidence))
 
 
@@ -123,8 +129,7 @@ def rank_test(x: Sequence[float], y: Sequence[float]) -> float:
         return float("nan")
 
     def statistic(a: np.ndarray, b: np.ndarray, axis: int) -> np.ndarray:
-        a, b = np.moveaxis(a, axis, -1)[..., :, None], np.moveaxis(b, axis, -1)[..., None, :]
-        return ((a > b) + 0.5 * (a == b)).mean(axis=(-2, -1)) - 0.5
+        return _improvement(np.moveaxis(a, axis, -1), np.moveaxis(b, axis, -1)) - 0.5
 
     result = sps.permutation_test(
         (x, y), statistic, permutation_type="independent", vectorized=True, n_resamples=np.inf
@@ -202,8 +207,7 @@ def average_probability_of_improvement_ci(
     rng = np.random.default_rng(seed)
     per_task = []
     for x, y in zip(xs, ys):
-        bx, by = _resample(rng, x, resamples)[:, :, None], _resample(rng, y, resamples)[:, None, :]
-        per_task.append(((bx > by) + 0.5 * (bx == by)).mean(axis=(1, 2)))
+        per_task.append(_improvement(_resample(rng, x, resamples), _resample(rng, y, resamples)))
     return (estimate, *_interval(np.mean(per_task, axis=0), confidence))
 
 
