@@ -211,10 +211,47 @@ def average_probability_of_improvement_ci(
     return (estimate, *_interval(np.mean(per_task, axis=0), confidence))
 
 
+def stratified_rank_test(
+    xs: Sequence[Sequence[float]],
+    ys: Sequence[Sequence[float]],
+    *,
+    resamples: int = 20000,
+    seed: int = 0,
+) -> float:
+    """Two-sided p-value of the stratified permutation test of average P(improvement) = 1/2:
+    the test ``rank_test`` makes per task, for the mean over tasks of P(X_m > Y_m).
+
+    Under no effect the runs of each task are exchangeable between the two algorithms, so each
+    resample splits every task's pooled runs at random into ``len(xs[m])`` and ``len(ys[m])``,
+    task by task (runs never move between tasks). The product of the tasks' C(n + m, n) splits
+    is too large to list, so ``resamples`` random ones are drawn; the p-value counts the
+    observed split among them, (1 + hits) / (1 + resamples), and so is never 0 and never
+    below the test's size.
+
+    >>> round(stratified_rank_test([[1, 2, 3]], [[4, 5, 6]], resamples=4000), 1)
+    0.1
+    >>> round(stratified_rank_test([range(5)] * 4, [range(10, 15)] * 4, resamples=1999), 6)
+    0.0005
+    """
+    xs = [np.asarray(x, dtype=float) for x in xs]
+    ys = [np.asarray(y, dtype=float) for y in ys]
+    if not xs or len(xs) != len(ys) or min(a.size for a in xs + ys) == 0:
+        return float("nan")
+    observed = abs(np.mean([probability_of_improvement(x, y) for x, y in zip(xs, ys)]) - 0.5)
+    rng = np.random.default_rng(seed)
+    per_task = []
+    for x, y in zip(xs, ys):
+        pooled = rng.permuted(np.tile(np.concatenate([x, y]), (resamples, 1)), axis=1)
+        per_task.append(_improvement(pooled[:, : x.size], pooled[:, x.size :]))
+    null = np.abs(np.mean(per_task, axis=0) - 0.5)  # [resamples]
+    hits = int(np.sum(null >= observed - 1e-12))  # ties with the observed value count
+    return (1 + hits) / (1 + resamples)
+
+
 def verdict_improvement(low: float, high: float, p: float | None = None) -> str:
     """From the interval of a probability of improvement: helps when it lies above 1/2,
-    hurts when below, otherwise undecided. Given the rank test's ``p`` (``rank_test``), a
-    verdict also needs p < 0.05."""
+    hurts when below, otherwise undecided. Given the rank test's ``p`` (``rank_test``, or
+    ``stratified_rank_test`` over tasks), a verdict also needs p < 0.05."""
     if np.isnan(low):
         return "undecided (too few runs)"
     if p is not None and p >= 0.05 and (low > 0.5 or high < 0.5):

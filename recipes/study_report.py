@@ -255,7 +255,9 @@ def write_study_report(
         "of P(improvement over PPO) lies above 0.5, **hurts** when below, else undecided; per "
         "task it also needs the exact two-sided rank (Mann-Whitney permutation) test of "
         "P(improvement) = 0.5 at p < 0.05, since a bootstrap CI shrinks to a point whenever "
-        "the runs do not overlap (with 3 runs against 3 that happens by chance with p = 0.10).",
+        "the runs do not overlap (with 3 runs against 3 that happens by chance with p = 0.10); "
+        "the aggregate needs the stratified version of that test (20,000 random splits of "
+        "each task's runs, within the task) at p < 0.05.",
         "",
         "## Coverage: complete runs per cell",
         "",
@@ -334,8 +336,8 @@ def write_study_report(
         ),
         "",
         "| U | runs | IQM [95 % CI] | mean [95 % CI] | average P(improvement over PPO) [95 % CI] "
-        "| verdict |",
-        "|---|---:|---:|---:|---:|---|",
+        "| stratified rank test p | verdict |",
+        "|---|---:|---:|---:|---:|---:|---|",
     ]
     if agg_tasks:
         for u in us:
@@ -346,13 +348,14 @@ def write_study_report(
             }
             cells = [_ci(*aggregates[u]["iqm"], 2), _ci(*aggregates[u]["mean"], 2)]
             if u != PPO:
-                poi = stats.average_probability_of_improvement_ci(
-                    scores(table, agg_tasks, u), scores(table, agg_tasks, PPO)
-                )
+                xs, ys = scores(table, agg_tasks, u), scores(table, agg_tasks, PPO)
+                poi = stats.average_probability_of_improvement_ci(xs, ys)
                 improvement[("*", u)] = poi
-                cells += [_ci(*poi, 2), stats.verdict_improvement(poi[1], poi[2])]
+                rank_p[("*", u)] = stats.stratified_rank_test(xs, ys)
+                cells += [_ci(*poi, 2), fmt(rank_p[("*", u)], 3),
+                          stats.verdict_improvement(*poi[1:], rank_p[("*", u)])]  # fmt: skip
             else:
-                cells += ["—", "—"]
+                cells += ["—", "—", "—"]
             runs_u = sum(len(s) for s in norm)
             lines.append(f"| {label(u)} | {runs_u} | " + " | ".join(cells) + " |")
 
@@ -364,7 +367,7 @@ def write_study_report(
             if (t, u) in improvement
         ]
         overall = (
-            stats.verdict_improvement(*improvement[("*", u)][1:])
+            stats.verdict_improvement(*improvement[("*", u)][1:], rank_p[("*", u)])
             if ("*", u) in improvement
             else "no aggregate"
         )

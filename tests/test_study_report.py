@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import subprocess
 import sys
 from pathlib import Path
@@ -139,7 +140,15 @@ def test_probability_of_improvement_per_task_and_averaged(study):
     )
     assert average[0] == pytest.approx((1.0 + beta) / 2)
     agg_row = next(line for line in report.splitlines() if line.startswith("| U=0.99 | 9 |"))
-    assert f"| {average[0]:.2f} [{average[1]:.2f}, {average[2]:.2f}] | helps |" in agg_row
+    agg_p = stats.stratified_rank_test(
+        [finals[("alpha", 0.99)], finals[("beta", 0.99)]],
+        [finals[("alpha", 1.0)], finals[("beta", 1.0)]],
+    )
+    assert agg_p < 0.05
+    assert (
+        f"| {average[0]:.2f} [{average[1]:.2f}, {average[2]:.2f}] | {agg_p:.3f} | helps |"
+        in agg_row
+    )
     assert (
         "- U=0.99 against PPO: overall **helps**; alpha: helps; beta: undecided at 95 %." in report
     )
@@ -187,3 +196,27 @@ def test_rank_test_keeps_a_point_interval_from_three_runs_undecided():
     # ties count half, and the same runs on both sides are no evidence at all
     assert stats.rank_test([1, 1, 2], [1, 1, 2]) == pytest.approx(1.0)
     assert stats.verdict_improvement(0.3, 0.7, 0.5) == "undecided at 95 %"
+
+
+def test_stratified_rank_test_matches_the_exact_count_of_within_task_splits():
+    # two tasks, 3 runs against 3 each: list all 20 x 20 splits that keep runs in their task
+    xs, ys = [[1.0, 2.0, 4.0], [10.0, 11.0, 12.0]], [[3.0, 5.0, 6.0], [13.0, 14.0, 9.0]]
+    observed = np.mean([stats.probability_of_improvement(x, y) for x, y in zip(xs, ys)])
+    splits = []
+    for x, y in zip(xs, ys):
+        pooled = np.array(x + y)
+        splits.append([
+            stats.probability_of_improvement(pooled[list(s)], np.delete(pooled, list(s)))
+            for s in itertools.combinations(range(6), 3)
+        ])  # fmt: skip
+    null = np.add.outer(splits[0], splits[1]).ravel() / 2
+    exact = np.mean(np.abs(null - 0.5) >= abs(observed - 0.5) - 1e-12)
+    assert 0.05 < exact < 0.5  # a case where the count matters, not a corner
+    p = stats.stratified_rank_test(xs, ys)
+    assert p == pytest.approx(exact, abs=0.01)
+    # pooling the tasks before splitting would compare runs across tasks: a different p
+    pooled_p = stats.rank_test(sum(xs, []), sum(ys, []))
+    assert abs(pooled_p - exact) > 0.05
+    # no effect at all: every split is as extreme as the observed one
+    assert stats.stratified_rank_test([[1, 2, 3]] * 2, [[1, 2, 3]] * 2) == 1.0
+    assert np.isnan(stats.stratified_rank_test([[1, 2]], []))
