@@ -12,6 +12,7 @@ import numpy as np
 from scipy import stats as sps
 
 MIN_RUNS = 3  # fewer runs per group: no interval (a bootstrap of 1-2 values means nothing)
+SPLITS = 20_000  # random within-task splits drawn by stratified_rank_test
 
 
 def _interval(values: np.ndarray, confidence: float) -> tuple[float, float]:
@@ -215,7 +216,7 @@ def stratified_rank_test(
     xs: Sequence[Sequence[float]],
     ys: Sequence[Sequence[float]],
     *,
-    resamples: int = 20000,
+    resamples: int = SPLITS,
     seed: int = 0,
 ) -> float:
     """Two-sided p-value of the stratified permutation test of average P(improvement) = 1/2:

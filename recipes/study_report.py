@@ -256,8 +256,8 @@ def write_study_report(
         "task it also needs the exact two-sided rank (Mann-Whitney permutation) test of "
         "P(improvement) = 0.5 at p < 0.05, since a bootstrap CI shrinks to a point whenever "
         "the runs do not overlap (with 3 runs against 3 that happens by chance with p = 0.10); "
-        "the aggregate needs the stratified version of that test (20,000 random splits of "
-        "each task's runs, within the task) at p < 0.05.",
+        f"the aggregate needs the stratified version of that test ({stats.SPLITS:,} random "
+        "splits of each task's runs, within the task) at p < 0.05.",
         "",
         "## Coverage: complete runs per cell",
         "",
