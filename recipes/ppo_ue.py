@@ -108,7 +108,7 @@ def main(cfg: DictConfig) -> None:
         train(cfg, run_dir)
         return
     # In a sweep one failed run must not stop the others: it leaves a FAILED marker, which
-    # recipes/report.py lists, and the launcher moves on. A run whose directory another live
+    # recipes/analysis/report.py lists, and the launcher moves on. A run whose directory another live
     # process holds is skipped: that process owns the directory, nothing is written there.
     try:
         train(cfg, run_dir)

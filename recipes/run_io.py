@@ -1,4 +1,13 @@
-"""What a run leaves on disk: CSV tables that survive resumption, and atomic checkpoints."""
+"""What a run leaves on disk: CSV tables that survive resumption, and atomic checkpoints.
+
+Checkpoints are this module's own (:func:`save_checkpoint`: one ``torch.save`` file, fsync,
+one ``os.replace``, fsync of the directory) rather than ``torchrl.checkpoint.Checkpoint``.
+TorchRL 0.14's ``Checkpoint.save`` re-saves over an existing checkpoint in two renames (the old
+one aside, then the new one in), so a SIGKILL between them leaves no checkpoint at the path
+(both copies survive only under hidden ``.stage-``/``.backup-`` names), and it never fsyncs;
+the recipe's guarantee is that a kill at any moment leaves the previous checkpoint or the new
+one at ``checkpoint.pt``.
+"""
 
 from __future__ import annotations
 

@@ -3,7 +3,7 @@
 import pandas as pd
 import pytest
 
-from recipes import random_baseline
+from recipes.analysis import random_baseline
 
 
 def test_unknown_env_is_one_line_error(capsys):

@@ -11,7 +11,7 @@ import pandas as pd
 import pytest
 from scipy import stats as sps
 
-from recipes import stats
+from recipes.analysis import stats
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -67,7 +67,7 @@ def sweep(tmp_path_factory):
             write_run(root, u, seed, rng, iterations=5 if (u, seed) == (0.9, 7) else 10,
                       failed=(u, seed) == (0.96, 7))  # fmt: skip
     proc = subprocess.run(
-        [sys.executable, "recipes/report.py", str(root), "--seeds", "8", "--level", "400"],
+        [sys.executable, "recipes/analysis/report.py", str(root), "--seeds", "8", "--level", "400"],
         cwd=ROOT, capture_output=True, text=True, timeout=300,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -152,7 +152,7 @@ def test_per_run_table_has_wall_time_and_commits(sweep):
 
 
 def test_missing_runs_grouped_by_consecutive_seeds():
-    from recipes import sweep_runs
+    from recipes.analysis import sweep_runs
 
     missing = [(0.8, 3), (0.8, 4), (0.8, 5), (0.8, 9), (1.0, 0), (0.8, 7)]
     assert sweep_runs.missing_rows(missing) == [
@@ -186,7 +186,7 @@ def test_figures_written_as_png_and_pdf(sweep):
 
 
 def test_reference_section_compares_each_iqm_with_the_other_sets_interval():
-    from recipes.report import reference_section
+    from recipes.analysis.sensitivity_report import reference_section
 
     def table(ppo, ue):
         rows = [{"U": 1.0, "test": v, "test_extra": v, "train_final": v} for v in ppo]

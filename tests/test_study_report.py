@@ -12,7 +12,7 @@ import pandas as pd
 import pytest
 from scipy import stats as sps
 
-from recipes import stats
+from recipes.analysis import stats
 
 ROOT = Path(__file__).resolve().parents[1]
 TOTAL, BATCH = 20_480, 2048
@@ -65,7 +65,7 @@ def study(tmp_path_factory):
     outs = []
     for name in ("out", "again"):
         out = root / name
-        cmd = [sys.executable, "recipes/report.py", str(runs), "--out", str(out), "--random",
+        cmd = [sys.executable, "recipes/analysis/report.py", str(runs), "--out", str(out), "--random",
                str(root / "random.csv"), "--seeds", "6"]  # fmt: skip
         proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
         assert proc.returncode == 0, proc.stderr[-3000:]

@@ -1,6 +1,6 @@
 """Learning curve of one run: training return, test return and posterior uncertainty vs frames.
 
-python recipes/plot_run.py RUN_DIR            # writes RUN_DIR/learning_curve.png
+python recipes/analysis/plot_run.py RUN_DIR            # writes RUN_DIR/learning_curve.png
 """
 
 from __future__ import annotations

@@ -2,6 +2,10 @@
 
 Follows Agarwal et al. (2021, rliable): the interquartile mean as the point estimate and
 percentile bootstrap intervals over runs (stratified by group when several groups are pooled).
+Cross-checked against rliable 1.2.0 on the committed 75 runs of ``results/mujoco-v5``: every
+point estimate equal and every CI within Monte-Carlo noise, in a fifth of a second where
+rliable (which needs pandas < 3) took minutes; the exact and stratified rank tests here are
+ones rliable does not offer.
 """
 
 from __future__ import annotations

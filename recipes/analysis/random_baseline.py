@@ -1,7 +1,7 @@
 """Test return of a uniformly random policy, evaluated exactly as the recipe evaluates.
 
-    python recipes/random_baseline.py --env Walker2d-v5 --episodes 100 --max-steps 2048
-    python recipes/random_baseline.py --env Hopper-v5 Walker2d-v5 HalfCheetah-v5 Ant-v5 \\
+    python recipes/analysis/random_baseline.py --env Walker2d-v5 --episodes 100 --max-steps 2048
+    python recipes/analysis/random_baseline.py --env Hopper-v5 Walker2d-v5 HalfCheetah-v5 Ant-v5 \\
         Humanoid-v5 --max-steps 1000 --out results/mujoco-v5/random.csv
 
 With ``--out``, one row per env (env, episodes, horizon, seed, return mean/std/min/max) is

@@ -1,8 +1,8 @@
 """Report of a task x U x seeds study, judged with rliable's statistics (Agarwal et al. 2021).
 
-Written by ``recipes/report.py`` for a sweep laid out as ``SWEEP_DIR/<task>/<run>/``:
+Written by ``recipes/analysis/report.py`` for a sweep laid out as ``SWEEP_DIR/<task>/<run>/``:
 
-    python recipes/report.py results/mujoco-v5/runs --out results/mujoco-v5 \\
+    python recipes/analysis/report.py results/mujoco-v5/runs --out results/mujoco-v5 \\
         --random results/mujoco-v5/random.csv --seeds 5
 
 Figures (PNG and PDF): ``learning_curves`` (test return vs frames per task, mean over seeds
@@ -12,7 +12,7 @@ stratified-bootstrap CIs), ``performance_profile`` (fraction of runs above each 
 score) and ``probability_of_improvement`` (of each U over PPO, per task and averaged).
 
 A score is normalised per task as (x - random) / (PPO's IQM on the task - random), with the
-random policy's mean test return from ``--random`` (``recipes/random_baseline.py --out``).
+random policy's mean test return from ``--random`` (``recipes/analysis/random_baseline.py --out``).
 """
 
 from __future__ import annotations
@@ -25,8 +25,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
-from recipes import stats
-from recipes.sweep_runs import (
+from recipes.analysis import stats
+from recipes.analysis.sweep_runs import (
     Run,
     fmt,
     label,
