@@ -7,6 +7,7 @@ algorithm; each function here builds one thing from its slice of the config.
 from __future__ import annotations
 
 import math
+from contextlib import contextmanager
 from functools import partial
 
 import gymnasium as gym
@@ -202,6 +203,29 @@ def make_models(cfg, *, critic: bool = True, device: torch.device | str = "cpu")
     if value is not None:
         value.to(device)
     return actor, value, obs_norm
+
+
+@contextmanager
+def spec_env(env_name: str, max_episode_steps: int):
+    """One env of ``env_name``, for the specs a model is built from; closed afterwards."""
+    env = make_env(env_name, 1, max_episode_steps)
+    try:
+        yield env
+    finally:
+        env.close()
+
+
+def make_actor_for(env_name: str, max_episode_steps: int, policy_cfg) -> ProbabilisticActor:
+    """:func:`make_actor` for ``env_name``, without observation normalisation (a ``_target_``
+    of ``configs/ppo_ue_trainer.yaml``)."""
+    with spec_env(env_name, max_episode_steps) as env:
+        return make_actor(policy_cfg, env)
+
+
+def make_critic_for(env_name: str, max_episode_steps: int, critic_cfg) -> ValueOperator:
+    """:func:`make_critic` for ``env_name``, without observation normalisation."""
+    with spec_env(env_name, max_episode_steps) as env:
+        return make_critic(critic_cfg, env)
 
 
 def make_loss(loss_cfg, actor, critic):

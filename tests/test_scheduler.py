@@ -1,4 +1,6 @@
+import copy
 import math
+import pickle
 
 import pytest
 import torch
@@ -8,11 +10,20 @@ from tests.conftest import make_actor, perturb_
 from torchrl_ue import ThresholdScheduler, UncertaintyGate
 
 
-def batch(ratios, explore=None):
+def batch(ratios, explore=None, k=0):
+    """A batch as the gate writes it, gated by the gate's state of batch ``k``."""
     ratios = torch.as_tensor(ratios, dtype=torch.float32)
     if explore is None:
         explore = torch.ones_like(ratios, dtype=torch.bool)
-    return TensorDict({"ue_ratio": ratios, "ue_explore": explore}, batch_size=ratios.shape)
+    stamps = torch.full(ratios.shape, k, dtype=torch.long)
+    return TensorDict(
+        {"ue_ratio": ratios, "ue_explore": explore, "ue_batch": stamps}, batch_size=ratios.shape
+    )
+
+
+def step(sched, ratios, explore=None):
+    """The scheduler on the next batch, gated by the state it set after the previous one."""
+    return sched(batch(ratios, explore, k=int(sched.k)))
 
 
 def make_scheduler(uncertainty):
@@ -23,12 +34,12 @@ def make_scheduler(uncertainty):
 def test_sets_next_tau_and_reports_pu_under_current_tau():
     gate, sched = make_scheduler(0.6)
     r = [0.4, 0.1, 0.3, 0.2, 0.5]
-    sched(batch(r))
+    step(sched, r)
     assert gate.tau.item() == pytest.approx(0.3)
     assert sched.stats["tau"] == 0.0 and sched.stats["posterior_uncertainty"] == 1.0
     # second batch collected under tau = 0.3: 0.1 and 0.25 lie below -> PU = 0.6
     r2 = [0.1, 0.25, 0.35, 0.9, 0.3]
-    sched(batch(r2))
+    step(sched, r2)
     s = sched.stats
     assert s["k"] == 1 and s["tau"] == pytest.approx(0.3)
     assert s["posterior_uncertainty"] == pytest.approx(0.6)
@@ -44,7 +55,7 @@ def test_snapshots_actor_after_each_batch():
     assert not all(
         torch.equal(p, q) for p, q in zip(gate.actor.parameters(), gate.prev_actor.parameters())
     )
-    sched(batch(torch.rand(10)))
+    step(sched, torch.rand(10))
     for p, q in zip(gate.actor.parameters(), gate.prev_actor.parameters()):
         assert torch.equal(p, q)
 
@@ -58,11 +69,11 @@ def test_uncertainty_schedule_is_called_with_k():
 
     gate, sched = make_scheduler(schedule)
     r = torch.arange(10, dtype=torch.float32)
-    sched(batch(r))
+    step(sched, r)
     assert gate.tau.item() == 0.0 and sched.stats["uncertainty"] == 1.0
-    sched(batch(r))
+    step(sched, r)
     assert gate.tau.item() == 2.0 and sched.stats["uncertainty"] == 0.8  # n = 2
-    sched(batch(r))
+    step(sched, r)
     assert gate.tau.item() == math.inf and sched.stats["uncertainty"] == 0.0
     assert seen == [0, 1, 2]
 
@@ -70,7 +81,7 @@ def test_uncertainty_schedule_is_called_with_k():
 def test_bad_schedule_value_names_the_batch():
     gate, sched = make_scheduler(lambda k: 1.5)
     with pytest.raises(ValueError, match="batch 0.*uncertainty"):
-        sched(batch([0.1, 0.2]))
+        step(sched, [0.1, 0.2])
 
 
 @pytest.mark.parametrize("u", [-0.01, 1.01, float("nan")])
@@ -82,7 +93,7 @@ def test_bad_constant_uncertainty_raises_at_construction(u):
 def test_non_finite_ratio_names_the_batch():
     gate, sched = make_scheduler(0.9)
     with pytest.raises(ValueError, match="batch 0.*non-finite"):
-        sched(batch([0.1, float("nan")]))
+        step(sched, [0.1, float("nan")])
     assert gate.tau.item() == 0.0 and int(sched.k) == 0
 
 
@@ -95,7 +106,7 @@ def test_missing_ratio_key_is_explained():
 def test_state_dict_holds_k_only_and_round_trips():
     gate, sched = make_scheduler(0.9)
     for _ in range(3):
-        sched(batch(torch.rand(20)))
+        step(sched, torch.rand(20))
     state = sched.state_dict()
     assert list(state) == ["k"]
     _, fresh = make_scheduler(0.9)
@@ -109,3 +120,41 @@ def test_passes_the_batch_through_unchanged():
     before = td.clone()
     out = sched(td)
     assert out is td and (out == before).all()
+
+
+def test_sets_the_gates_batch_index_with_tau_and_snapshot():
+    gate, sched = make_scheduler(0.9)
+    step(sched, torch.rand(10))
+    step(sched, torch.rand(10))
+    assert int(gate.k) == int(sched.k) == 2
+
+
+def test_a_batch_gated_by_an_earlier_state_is_refused():
+    gate, sched = make_scheduler(0.9)
+    step(sched, torch.rand(10))
+    stale = batch(torch.rand(10), k=0)  # the collector's policy never got tau_1 and the snapshot
+    stale["ue_batch"][3:] = 1
+    with pytest.raises(RuntimeError, match=r"batch 1 holds steps gated .* of batch 0.*synchron"):
+        sched(stale)
+    assert int(sched.k) == 1 and sched.stats["k"] == 0  # nothing was scheduled from it
+
+
+def test_a_gate_scheduled_further_than_its_scheduler_is_refused():
+    gate, sched = make_scheduler(0.9)
+    gate.k.fill_(5)  # a restored gate with a fresh scheduler
+    with pytest.raises(RuntimeError, match="scheduled to batch 5.*at batch 0.*state_dict"):
+        sched(batch(torch.rand(10), k=5))
+
+
+def test_missing_batch_index_is_explained():
+    gate, sched = make_scheduler(0.9)
+    td = batch(torch.rand(3)).exclude("ue_batch")
+    with pytest.raises(KeyError, match="ue_batch.*UncertaintyGate"):
+        sched(td)
+
+
+@pytest.mark.parametrize("copy_it", [copy.deepcopy, lambda s: pickle.dumps(s)])
+def test_the_scheduler_refuses_to_be_copied_naming_synchronous_collectors(copy_it):
+    gate, sched = make_scheduler(0.9)
+    with pytest.raises(TypeError, match="cannot be copied.*MultiSyncCollector"):
+        copy_it(sched)

@@ -4,6 +4,8 @@
 - :class:`ThresholdScheduler`: the collector ``postproc`` that sets the next threshold.
 - :class:`AnnealedNormalScale`: the paper's linearly annealed, non-learned exploration std.
 - :mod:`torchrl_ue.functional`: the formulas (ratio, threshold, posterior uncertainty).
+- :mod:`torchrl_ue.trainers`: PPO-UE in TorchRL's PPO / A2C / REINFORCE trainers (import it to
+  register ``trainer=ppo_ue`` and the others in Hydra's ConfigStore).
 """
 
 from torchrl_ue import functional

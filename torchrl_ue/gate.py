@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import copy
+import warnings
+import weakref
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -20,6 +22,55 @@ def deterministic_action(dist: D.Distribution) -> torch.Tensor:
     rescaled for a TanhNormal, ``loc`` for a Normal), falling back on the mean."""
     sample = getattr(dist, "deterministic_sample", None)
     return dist.mean if sample is None else sample
+
+
+# Distributions whose actions are counts or categories: the action distance ratio (a norm of
+# the difference of two actions, docs/algorithm.md rule 1) is defined on continuous actions.
+DISCRETE_DISTRIBUTIONS = (
+    D.Bernoulli,
+    D.Binomial,
+    D.Categorical,
+    D.Geometric,
+    D.Multinomial,
+    D.NegativeBinomial,
+    D.OneHotCategorical,
+    D.Poisson,
+)
+
+
+def _continuous_only(reason: str) -> TypeError:
+    return TypeError(
+        f"UncertaintyGate needs a continuous-action actor with a deterministic action: {reason} "
+        "(the action distance ratio is defined on continuous actions; use a Normal, "
+        "IndependentNormal or TanhNormal actor)."
+    )
+
+
+def check_gateable(actor: TensorDictModuleBase) -> None:
+    """Refuses, in one line, an actor whose actions the gate cannot compare: a discrete
+    action spec or distribution, or a distribution with neither ``deterministic_sample``
+    nor a ``mean``."""
+    spec = getattr(actor, "spec", None)
+    action_key = actor.dist_sample_keys[0]
+    action_spec = None
+    if spec is not None:
+        try:
+            action_spec = spec[action_key]
+        except KeyError:
+            action_spec = None
+    if action_spec is not None and getattr(action_spec, "domain", None) == "discrete":
+        raise _continuous_only(f"its action spec is {type(action_spec).__name__} (discrete)")
+    for module in actor.modules():
+        dist_class = getattr(module, "distribution_class", None)
+        if not isinstance(dist_class, type):
+            continue
+        if issubclass(dist_class, DISCRETE_DISTRIBUTIONS):
+            raise _continuous_only(f"its distribution {dist_class.__name__} is discrete")
+        has_mean = dist_class.mean is not D.Distribution.mean
+        if not (hasattr(dist_class, "deterministic_sample") or has_mean):
+            raise _continuous_only(
+                f"its distribution {dist_class.__name__} has no deterministic_sample and no mean"
+            )
 
 
 def _per_state(mask: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
@@ -62,12 +113,24 @@ class UncertaintyGate(TensorDictModuleBase):
             Defaults to ``"ue_ratio"``.
         explore_key (NestedKey, optional): where the boolean explore mask is
             written. Defaults to ``"ue_explore"``.
+        batch_key (NestedKey, optional): where the index :math:`k` of the
+            batch whose state (:math:`\theta_k`, :math:`\theta_{k-1}`, :math:`\tau_k`)
+            gated the step is written; the scheduler checks it, so that a
+            collector whose policy missed an update is refused instead of
+            collecting with a stale threshold. Defaults to ``"ue_batch"``.
 
     Attributes:
         tau (torch.Tensor): registered 0-dim buffer, the current exploration
             threshold :math:`\tau_k`; initially ``0``.
         prev_actor (ProbabilisticActor): frozen copy of the actor holding
             :math:`\theta_{k-1}`; initially equal to the actor.
+        k (torch.Tensor): registered 0-dim ``long`` buffer, the index of the
+            batch the gate's state collects; initially ``0``, set by the scheduler.
+
+    Raises:
+        TypeError: for an actor that is not a ``ProbabilisticActor``, or whose
+            actions are discrete or have no deterministic value (the action
+            distance ratio is defined on continuous actions).
 
     ``tau`` and the snapshot live on the actor's device (``gate.to(device)`` moves them with
     it), and the forward has no data-dependent branch, so the gate runs under
@@ -76,8 +139,9 @@ class UncertaintyGate(TensorDictModuleBase):
     .. note::
         Something must call :meth:`snapshot_` and set :attr:`tau` after each
         batch: use :class:`~torchrl_ue.ThresholdScheduler` as the collector's
-        ``postproc``. Without it the gate stays at :math:`\tau = 0` (plain PPO)
-        and nothing warns.
+        ``postproc``. Without it the gate stays at :math:`\tau = 0` (plain PPO);
+        a gate inside a collector warns once when it starts a second batch with
+        the state of the first.
 
     Examples:
         >>> import torch
@@ -101,7 +165,7 @@ class UncertaintyGate(TensorDictModuleBase):
         >>> td["ue_explore"].all()  # tau = 0 explores everywhere
         tensor(True)
         >>> sorted(td.keys())
-        ['action', 'action_log_prob', 'loc', 'observation', 'scale', 'ue_explore', 'ue_ratio']
+        ['action', 'action_log_prob', 'loc', 'observation', 'scale', 'ue_batch', 'ue_explore', 'ue_ratio']
     """
 
     def __init__(
@@ -111,6 +175,7 @@ class UncertaintyGate(TensorDictModuleBase):
         *,
         ratio_key: str = "ue_ratio",
         explore_key: str = "ue_explore",
+        batch_key: str = "ue_batch",
     ) -> None:
         for attr in ("get_dist", "build_dist_from_params", "dist_sample_keys"):
             if not hasattr(actor, attr):
@@ -119,6 +184,7 @@ class UncertaintyGate(TensorDictModuleBase):
                     "ProbabilisticTensorDictSequential); got "
                     f"{type(actor).__name__}, which has no {attr!r}."
                 )
+        check_gateable(actor)
         if eps <= 0:
             raise ValueError(f"eps must be positive, got {eps}.")
         super().__init__()
@@ -126,11 +192,12 @@ class UncertaintyGate(TensorDictModuleBase):
         self.eps = float(eps)
         self.ratio_key = ratio_key
         self.explore_key = explore_key
+        self.batch_key = batch_key
         self.action_key = actor.dist_sample_keys[0]
         self.log_prob_key = actor.log_prob_keys[0] if actor.log_prob_keys else None
         self.in_keys = list(actor.in_keys)
         out_keys = list(actor.out_keys)
-        for key in (ratio_key, explore_key):
+        for key in (ratio_key, explore_key, batch_key):
             if key not in out_keys:
                 out_keys.append(key)
         self.out_keys = out_keys
@@ -138,6 +205,49 @@ class UncertaintyGate(TensorDictModuleBase):
         tau_like = next(iter(TensorDict.from_module(actor).values(True, True)), None)
         device = tau_like.device if tau_like is not None else None
         self.register_buffer("tau", torch.zeros((), device=device))
+        self.register_buffer("k", torch.zeros((), dtype=torch.long, device=device))
+        # states gated since k last changed, against the batch size of the collector the gate
+        # was registered with: for the one warning about a gate nothing schedules
+        self._collector = None
+        self._unscheduled = {"k": 0, "states": 0, "warned": False}
+
+    def register_collector(self, collector) -> None:
+        """Called by TorchRL's ``Collector`` at construction (in each worker process for a
+        multi-process collector): its batch size is what :meth:`check_scheduled` counts to."""
+        self._collector = weakref.ref(collector)
+
+    def __getstate__(self):
+        state = dict(self.__dict__)
+        state["_collector"] = None  # a weak reference does not pickle; a copy registers anew
+        return state
+
+    def frames_per_batch(self) -> int | None:
+        """The batch size of the collector the gate runs in (``None`` outside one)."""
+        collector = self._collector() if self._collector is not None else None
+        frames = getattr(collector, "requested_frames_per_batch", None)
+        return frames if isinstance(frames, int) and frames > 0 else None
+
+    @torch.compiler.disable
+    def check_scheduled(self, states: int) -> None:
+        """Warns once when the gate, inside a collector, has gated two batches' worth of
+        states without its state moving on (a scheduler moves it after every batch): nothing
+        schedules it, so it collects plain PPO. Two, not one: a collector runs its policy once
+        at construction, outside any batch."""
+        seen = self._unscheduled
+        k = int(self.k)
+        if k != seen["k"]:
+            seen["k"], seen["states"] = k, 0
+        seen["states"] += states
+        frames = self.frames_per_batch()
+        if frames is not None and not seen["warned"] and seen["states"] >= 2 * frames:
+            seen["warned"] = True
+            warnings.warn(
+                f"UncertaintyGate has collected past batch {k} with its threshold and snapshot "
+                "unchanged, so it is plain PPO: give the collector a ThresholdScheduler(gate, "
+                "uncertainty) as postproc (and call update_policy_weights_() after each update).",
+                UserWarning,
+                stacklevel=2,
+            )
 
     @torch.no_grad()
     def snapshot_(self) -> None:
@@ -164,11 +274,14 @@ class UncertaintyGate(TensorDictModuleBase):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         if exploration_type() not in (ExplorationType.RANDOM, None):
             return self.actor(tensordict)
+        self.check_scheduled(tensordict.numel())
         with set_exploration_type(ExplorationType.RANDOM):
             tensordict = self.actor(tensordict)
         # the current distribution from the loc / scale the actor just wrote (no second forward)
         dist = self.actor.build_dist_from_params(tensordict)
         mean_action = deterministic_action(dist)
+        if not mean_action.is_floating_point():
+            raise _continuous_only(f"its actions are {mean_action.dtype}")
         ratio = action_distance_ratio(
             mean_action.detach(), self.previous_action(tensordict), self.eps
         )
@@ -188,7 +301,8 @@ class UncertaintyGate(TensorDictModuleBase):
             )
         tensordict.set(self.ratio_key, ratio)
         tensordict.set(self.explore_key, explore)
+        tensordict.set(self.batch_key, self.k.expand(ratio.shape))
         return tensordict
 
     def extra_repr(self) -> str:
-        return f"tau={self.tau.item():.4g}, eps={self.eps:g}"
+        return f"k={int(self.k)}, tau={self.tau.item():.4g}, eps={self.eps:g}"

@@ -17,6 +17,16 @@ from torchrl_ue.gate import UncertaintyGate
 
 __all__ = ["ThresholdScheduler"]
 
+ASYNC_FIX = (
+    "collect synchronously (Collector, MultiSyncCollector, or Collector(backend=..., "
+    "sync=True)) and call collector.update_policy_weights_() after each update"
+)
+COPY_REFUSED = (
+    "ThresholdScheduler cannot be copied or pickled: it must schedule the one gate whose "
+    "threshold and snapshot the collector's policy receives (MultiAsyncCollector copies its "
+    f"postproc and collects asynchronously, which PPO-UE does not support); {ASYNC_FIX}."
+)
+
 
 class ThresholdScheduler(Transform):
     r"""Sets the next exploration threshold of an :class:`~torchrl_ue.UncertaintyGate`.
@@ -29,7 +39,15 @@ class ThresholdScheduler(Transform):
     2. sets ``gate.tau`` to :math:`\tau_{k+1}`, ranked from the batch's ratios at
        uncertainty :math:`U_k` (:func:`~torchrl_ue.functional.exploration_threshold`);
     3. calls ``gate.snapshot_()``, so that the snapshot holds :math:`\theta_k`
-       while the trainer optimises towards :math:`\theta_{k+1}`.
+       while the trainer optimises towards :math:`\theta_{k+1}`, and sets
+       ``gate.k`` to :math:`k + 1`.
+
+    Before that it checks that every step of batch :math:`k` was gated by the
+    gate's state of batch :math:`k` (the gate writes its ``k`` with each step):
+    a collector whose policy did not receive the previous update (an
+    asynchronous collector, a missing ``update_policy_weights_()``, a copy of
+    this scheduler) is refused with one line instead of collecting PPO-UE
+    with a stale threshold.
 
     The batch passes through unchanged. The latest statistics are kept in
     :attr:`stats` for logging, and the batch counter ``k`` is a registered
@@ -57,7 +75,10 @@ class ThresholdScheduler(Transform):
         With a multi-process collector the scheduler acts on the trainer-side
         gate: call ``collector.update_policy_weights_()`` after each update, as
         usual, and the workers receive the new threshold and snapshot with the
-        weights.
+        weights. Collection must be synchronous (``Collector``,
+        ``MultiSyncCollector``, ``Collector(backend=..., sync=True)``): the
+        scheduler cannot be copied (``MultiAsyncCollector`` copies its
+        ``postproc``), and a batch gated by an earlier state is refused.
 
     Examples:
         >>> import torch
@@ -74,7 +95,8 @@ class ThresholdScheduler(Transform):
         >>> gate = UncertaintyGate(actor)
         >>> scheduler = ThresholdScheduler(gate, uncertainty=0.6)
         >>> batch = TensorDict({"ue_ratio": torch.tensor([0.4, 0.1, 0.3, 0.2, 0.5]),
-        ...                     "ue_explore": torch.ones(5, dtype=torch.bool)}, [5])
+        ...                     "ue_explore": torch.ones(5, dtype=torch.bool),
+        ...                     "ue_batch": torch.zeros(5, dtype=torch.long)}, [5])
         >>> batch = scheduler(batch)
         >>> gate.tau  # the 2nd smallest ratio, 0-based: floor(0.4 * 5) = 2
         tensor(0.3000)
@@ -109,6 +131,12 @@ class ThresholdScheduler(Transform):
     def gate(self) -> UncertaintyGate:
         return self._gate
 
+    def __deepcopy__(self, memo):
+        raise TypeError(COPY_REFUSED)
+
+    def __reduce_ex__(self, protocol):
+        raise TypeError(COPY_REFUSED)
+
     def uncertainty_at(self, k: int) -> float:
         """The ratio uncertainty level :math:`U_k` for batch ``k``, validated."""
         u = self.uncertainty(k) if callable(self.uncertainty) else self.uncertainty
@@ -126,6 +154,7 @@ class ThresholdScheduler(Transform):
                 f"batch {k} has no {gate.ratio_key!r}: is the collector's policy "
                 "the UncertaintyGate this scheduler was built with?"
             )
+        self.check_collected_by(tensordict, k)
         ratios = ratios.detach().reshape(-1).float()
         u = self.uncertainty_at(k)
         tau = gate.tau.detach().clone()
@@ -138,6 +167,7 @@ class ThresholdScheduler(Transform):
         gate.tau.copy_(next_tau)
         gate.snapshot_()
         self.k.add_(1)
+        gate.k.copy_(self.k)
 
         stats = {
             "k": k,
@@ -155,6 +185,29 @@ class ThresholdScheduler(Transform):
             stats["ratio_median" if q == 0.5 else f"ratio_q{round(100 * q):d}"] = v
         self.stats = stats
         return tensordict
+
+    def check_collected_by(self, tensordict: TensorDictBase, k: int) -> None:
+        """Raises, in one line, unless every step of batch ``k`` was gated by the gate's
+        state of batch ``k``."""
+        stamps = tensordict.get(self.gate.batch_key, None)
+        if stamps is None:
+            raise KeyError(
+                f"batch {k} has no {self.gate.batch_key!r}: is the collector's policy "
+                "the UncertaintyGate this scheduler was built with?"
+            )
+        low, high = int(stamps.min()), int(stamps.max())
+        if low == high == k:
+            return
+        if low < k:
+            raise RuntimeError(
+                f"batch {k} holds steps gated with the threshold and snapshot of batch {low}: "
+                f"the collector's policy missed the scheduler's update; {ASYNC_FIX}."
+            )
+        raise RuntimeError(
+            f"batch {k} was gated by a gate scheduled to batch {high}, but this scheduler is "
+            f"at batch {k}: restore the scheduler's state_dict with the gate's, or use the "
+            "scheduler that scheduled the gate."
+        )
 
     def extra_repr(self) -> str:
         return f"k={int(self.k)}, uncertainty={self.uncertainty!r}"
