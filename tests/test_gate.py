@@ -3,6 +3,8 @@ import math
 import pytest
 import torch
 from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
+from torch import distributions as D
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from tests.conftest import make_actor, perturb_
@@ -236,3 +238,55 @@ def test_tau_and_snapshot_live_on_the_actors_device(device):
     gate.snapshot_()
     with set_exploration_type(RANDOM):
         assert gate(td.clone())["ue_ratio"].eq(0).all()
+
+
+def discrete_actor(distribution_class, spec=None):
+    from torchrl.modules import ProbabilisticActor
+
+    net = TensorDictModule(torch.nn.Linear(3, 4), in_keys=["observation"], out_keys=["logits"])
+    return ProbabilisticActor(
+        net, in_keys=["logits"], distribution_class=distribution_class, spec=spec,
+        return_log_prob=True,
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize("name", ["OneHotCategorical", "MaskedCategorical"])
+def test_a_discrete_actor_is_refused_when_the_gate_is_built(name):
+    from torchrl import modules
+
+    with pytest.raises(TypeError, match=f"{name} is discrete.*continuous actions") as err:
+        UncertaintyGate(discrete_actor(getattr(modules, name)))
+    assert "\n" not in str(err.value)
+
+
+def test_a_discrete_action_spec_is_refused_whatever_the_distribution():
+    from torchrl.data import OneHot
+    from torchrl.modules import TanhNormal
+
+    with pytest.raises(TypeError, match="action spec is OneHot.*discrete"):
+        UncertaintyGate(discrete_actor(TanhNormal, spec=OneHot(4)))
+
+
+def test_integer_actions_are_refused_at_the_first_forward():
+    class Counts(D.Distribution):  # a discrete distribution the gate does not know by name
+        arg_constraints = {}
+
+        def __init__(self, logits):
+            self.logits = logits
+            super().__init__(logits.shape[:-1], validate_args=False)
+
+        @property
+        def mean(self):
+            return self.logits.argmax(-1)
+
+        def sample(self, sample_shape=()):
+            return self.logits.argmax(-1)
+
+        def log_prob(self, value):
+            return torch.zeros(value.shape)
+
+    gate = UncertaintyGate(discrete_actor(Counts))
+    td = TensorDict({"observation": torch.randn(5, 3)}, [5])
+    with pytest.raises(TypeError, match="torch.int64.*continuous actions"):
+        with set_exploration_type(ExplorationType.RANDOM):
+            gate(td)
