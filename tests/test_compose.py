@@ -77,9 +77,11 @@ def collect_and_check(collector, gate, sched):
                 obs = TensorDict({"observation": data["observation"]}, data.batch_size)
                 now = deterministic_action(gate.actor.get_dist(obs.clone()))
                 before = deterministic_action(prev.get_dist(obs.clone()))
-            # batched here, per step there: equal up to float rounding
+            # batched here, per step there: equal up to float rounding, which a ratio with a
+            # near-zero previous action amplifies (seen: 2.5e-3 relative at r = 5,000); a stale
+            # snapshot or actor is off by far more
             torch.testing.assert_close(
-                ratios, action_distance_ratio(now, before), rtol=1e-4, atol=1e-6
+                ratios, action_distance_ratio(now, before), rtol=1e-2, atol=1e-5
             )
             assert gate.tau.item() == pytest.approx(expected_tau(ratios, U))
             assert sched.stats["k"] == k and sched.stats["tau"] == pytest.approx(tau_k)
