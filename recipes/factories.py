@@ -187,24 +187,6 @@ def make_critic(critic_cfg, env, obs_norm: RunningObsNorm | None = None) -> Valu
     return ValueOperator(_with_norm(obs_norm, net), in_keys=["observation"])
 
 
-def make_models(cfg, *, critic: bool = True, device: torch.device | str = "cpu"):
-    """``(actor, critic, obs_norm)`` of a run from its config (env, policy and critic groups),
-    in the trainer's order of construction, on ``device``; one env is made for its specs.
-    ``critic`` is ``None`` when not asked for, ``obs_norm`` (shared by both models) when not
-    configured."""
-    spec_env = make_env(cfg.env.name, 1, cfg.env.max_episode_steps)
-    try:
-        obs_norm = make_obs_norm(spec_env) if cfg.env.normalize_obs else None
-        actor = make_actor(cfg.policy, spec_env, obs_norm, device)
-        value = make_critic(cfg.critic, spec_env, obs_norm) if critic else None
-    finally:
-        spec_env.close()
-    actor.to(device)  # obs_norm moves with it
-    if value is not None:
-        value.to(device)
-    return actor, value, obs_norm
-
-
 @contextmanager
 def spec_env(env_name: str, max_episode_steps: int):
     """One env of ``env_name``, for the specs a model is built from; closed afterwards."""
@@ -213,6 +195,21 @@ def spec_env(env_name: str, max_episode_steps: int):
         yield env
     finally:
         env.close()
+
+
+def make_models(cfg, *, critic: bool = True, device: torch.device | str = "cpu"):
+    """``(actor, critic, obs_norm)`` of a run from its config (env, policy and critic groups),
+    in the trainer's order of construction, on ``device``; one env is made for its specs.
+    ``critic`` is ``None`` when not asked for, ``obs_norm`` (shared by both models) when not
+    configured."""
+    with spec_env(cfg.env.name, cfg.env.max_episode_steps) as env:
+        obs_norm = make_obs_norm(env) if cfg.env.normalize_obs else None
+        actor = make_actor(cfg.policy, env, obs_norm, device)
+        value = make_critic(cfg.critic, env, obs_norm) if critic else None
+    actor.to(device)  # obs_norm moves with it
+    if value is not None:
+        value.to(device)
+    return actor, value, obs_norm
 
 
 def make_actor_for(env_name: str, max_episode_steps: int, policy_cfg) -> ProbabilisticActor:

@@ -234,12 +234,14 @@ class UncertaintyGate(TensorDictModuleBase):
         schedules it, so it collects plain PPO. Two, not one: a collector runs its policy once
         at construction, outside any batch."""
         seen = self._unscheduled
+        if seen["warned"]:
+            return
         k = int(self.k)
         if k != seen["k"]:
             seen["k"], seen["states"] = k, 0
         seen["states"] += states
         frames = self.frames_per_batch()
-        if frames is not None and not seen["warned"] and seen["states"] >= 2 * frames:
+        if frames is not None and seen["states"] >= 2 * frames:
             seen["warned"] = True
             warnings.warn(
                 f"UncertaintyGate has collected past batch {k} with its threshold and snapshot "

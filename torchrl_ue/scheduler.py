@@ -148,12 +148,7 @@ class ThresholdScheduler(Transform):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         gate = self.gate
         k = int(self.k)
-        ratios = tensordict.get(gate.ratio_key, None)
-        if ratios is None:
-            raise KeyError(
-                f"batch {k} has no {gate.ratio_key!r}: is the collector's policy "
-                "the UncertaintyGate this scheduler was built with?"
-            )
+        ratios = self.gate_output(tensordict, gate.ratio_key, k)
         self.check_collected_by(tensordict, k)
         ratios = ratios.detach().reshape(-1).float()
         u = self.uncertainty_at(k)
@@ -186,15 +181,21 @@ class ThresholdScheduler(Transform):
         self.stats = stats
         return tensordict
 
+    @staticmethod
+    def gate_output(tensordict: TensorDictBase, key, k: int) -> torch.Tensor:
+        """The entry ``key`` the gate wrote into batch ``k``; a one-line error when absent."""
+        value = tensordict.get(key, None)
+        if value is None:
+            raise KeyError(
+                f"batch {k} has no {key!r}: is the collector's policy "
+                "the UncertaintyGate this scheduler was built with?"
+            )
+        return value
+
     def check_collected_by(self, tensordict: TensorDictBase, k: int) -> None:
         """Raises, in one line, unless every step of batch ``k`` was gated by the gate's
         state of batch ``k``."""
-        stamps = tensordict.get(self.gate.batch_key, None)
-        if stamps is None:
-            raise KeyError(
-                f"batch {k} has no {self.gate.batch_key!r}: is the collector's policy "
-                "the UncertaintyGate this scheduler was built with?"
-            )
+        stamps = self.gate_output(tensordict, self.gate.batch_key, k)
         low, high = int(stamps.min()), int(stamps.max())
         if low == high == k:
             return
