@@ -1,6 +1,6 @@
 """The non-recipe contenders of benchmarks/throughput.py, each run as its own process.
 
-    python benchmarks/contenders.py sb3 --frames 100000 --n-envs 8
+    python benchmarks/contenders.py sb3 --frames 100000 --n-envs 8 --setting standard
     python benchmarks/contenders.py raw --frames 100000 --n-envs 16
     python benchmarks/contenders.py gate --frames 100000 --n-envs 16
 
@@ -39,31 +39,56 @@ def raw_stepping(frames: int, n_envs: int, horizon: int, seed: int = 0) -> dict:
     return {"frames": steps * n_envs, "seconds": seconds}
 
 
-def sb3_ppo(frames: int, n_envs: int, horizon: int, seed: int = 0) -> dict:
-    """Stable-Baselines3 PPO on the paper's update settings: 2,048 frames per update,
-    80 epochs over the full batch, clip 0.2 (SB3's default 64x64 tanh MLP)."""
+SB3_SETTINGS = {
+    # the recipe's experiment=paper update: 80 epochs over the full 2,048-frame batch
+    "paper": {"batch_size": 2048, "n_epochs": 80},
+    # experiment=standard: SB3's own PPO defaults (10 epochs of 64-sample minibatches, 3e-4
+    # annealed linearly as the recipe's anneal_lr)
+    "standard": {"batch_size": 64, "n_epochs": 10, "learning_rate": lambda left: 3e-4 * left},
+}
+
+
+def sb3_ppo(frames: int, n_envs: int, horizon: int, seed: int = 0, setting: str = "paper") -> dict:
+    """Stable-Baselines3 PPO on the recipe's update settings: 2,048 frames per update over
+    ``n_envs`` envs, clip 0.2, SB3's default 64x64 tanh MLP, and the epochs and minibatches of
+    ``setting`` (:data:`SB3_SETTINGS`). Returns the frames, the training loop's seconds and
+    the time at the start of each rollout (seconds since the loop began), from which the
+    caller takes the steady state after warm-up."""
     import torch
     from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.env_util import make_vec_env
+
+    class RolloutClock(BaseCallback):
+        def __init__(self) -> None:
+            super().__init__()
+            self.starts: list[float] = []
+
+        def _on_rollout_start(self) -> None:
+            self.starts.append(time.perf_counter())
+
+        def _on_step(self) -> bool:
+            return True
 
     env = make_vec_env(ENV_ID, n_envs=n_envs, seed=seed, env_kwargs={"max_episode_steps": horizon})
     model = PPO(
         "MlpPolicy",
         env,
         n_steps=2048 // n_envs,
-        batch_size=2048,
-        n_epochs=80,
         clip_range=0.2,
         seed=seed,
         device="cpu",
         verbose=0,
+        **SB3_SETTINGS[setting],
     )
+    clock = RolloutClock()
     start = time.perf_counter()
-    model.learn(total_timesteps=frames)
+    model.learn(total_timesteps=frames, callback=clock)
     seconds = time.perf_counter() - start
     return {
         "frames": int(model.num_timesteps),
         "seconds": seconds,
+        "iteration_starts": [t - start for t in clock.starts] + [seconds],
         "threads": torch.get_num_threads(),
     }
 
@@ -117,10 +142,15 @@ def main() -> None:
     parser.add_argument("--n-envs", type=int, default=8)
     parser.add_argument("--horizon", type=int, default=512)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--setting", choices=sorted(SB3_SETTINGS), default="paper", help="sb3 only")
     args = parser.parse_args()
     np.random.seed(args.seed)
-    run = {"sb3": sb3_ppo, "raw": raw_stepping, "gate": gate_forward}[args.which]
-    print(json.dumps(run(args.frames, args.n_envs, args.horizon, args.seed)))
+    if args.which == "sb3":
+        result = sb3_ppo(args.frames, args.n_envs, args.horizon, args.seed, args.setting)
+    else:
+        run = {"raw": raw_stepping, "gate": gate_forward}[args.which]
+        result = run(args.frames, args.n_envs, args.horizon, args.seed)
+    print(json.dumps(result))
 
 
 if __name__ == "__main__":

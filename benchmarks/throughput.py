@@ -1,36 +1,43 @@
-"""End-to-end training throughput: the PPO-UE recipe against Stable-Baselines3 PPO and raw stepping.
+"""Training throughput of the recipe against Stable-Baselines3 PPO and raw stepping, on the
+standard PPO settings and the paper's, in one command.
 
-    python benchmarks/throughput.py                         # 100k frames, 3 repeats
+    python benchmarks/throughput.py                                   # both settings, 3 rounds
+    python benchmarks/throughput.py --settings standard --frames 81920 --repeats 3
+    python benchmarks/throughput.py --whole-frames 1000000            # also one whole run each
     python benchmarks/throughput.py --frames 4096 --repeats 1 --markdown /tmp/perf.md
 
-Contenders run in fresh processes, alternating, ``--repeats`` times each, round ``i`` with seed
-``i`` for all of them: the cost of a run depends on its trajectory (MuJoCo's step costs more
-with the walker's contacts, so a policy that crawls collects slower than one that walks), and
-one seed for every round would measure one trajectory per contender. Every other round runs
-the contenders in the reverse order, so that a machine that drifts within a round favours no
-place in the order:
+For each setting (``experiment=standard``: 2,048 frames per update, 10 epochs of 64-sample
+minibatches; ``experiment=paper``: 80 full-batch epochs) the contenders are
 
-- ``recipe U=0.96``: ``recipes/ppo_ue.py experiment=paper`` (Walker2d-v5), U = 0.96;
-- ``recipe U=1.0``: the same with U = 1.0 (the gate still computes ratios; it gates nothing);
-- ``recipe U=0.96, compiled`` (``--compile``): the same with ``compile.loss=true
-  compile.policy=true`` (the compile time is inside the measured loop);
-- ``recipe U=0.96, <device>`` (``--device``): the same with ``device=<device>``;
-- ``SB3 PPO n_envs=1`` / ``n_envs=8``: Stable-Baselines3 PPO on the same update settings
-  (2,048 frames per update, 80 epochs, full batch, clip 0.2); needs ``pip install -e ".[bench]"``;
-- ``raw stepping``: gymnasium ``SyncVectorEnv`` with random actions, no learning (the ceiling);
+- the recipe (U = 0.96) in each ``--variants`` of its compile keys: ``eager`` (none),
+  ``step`` (``compile.step`` and ``compile.advantage``: the whole gradient step and GAE),
+  ``step+policy`` (also the collector's policy), ``loss+policy`` (the loss module's forward
+  and the policy); the variant equal to the experiment's own compile keys is marked
+  ``(default)``, and ratios are taken of it;
+- ``SB3 PPO n_envs=N`` for each ``--sb3-envs`` N: Stable-Baselines3 PPO on the same update
+  settings (``benchmarks/contenders.py``); needs ``pip install -e ".[bench]"``;
+- ``raw stepping xN``: gymnasium ``SyncVectorEnv`` of the same task with random actions, no
+  learning: the ceiling of stepping in one process.
 
-and, as a controlled measurement of the gate alone, the policy forward time of the bare actor
-and of the gate on the same observations. Ratios are given of the medians and paired (the
-median over rounds of the ratio within a round, robust to the machine's drift between rounds),
-with a 95 % percentile-bootstrap interval of the paired median (whole rounds resampled) and each
-round's ratio: with 3 to 5 rounds on a machine whose speed moves by ±15 % between runs, the
-interval says how much one table can settle.
+Contenders run in fresh processes, ``--repeats`` rounds, round ``i`` with seed ``i`` for all
+(a run's cost depends on its trajectory: MuJoCo's step costs more with the walker's contacts),
+every other round in the reverse order (a machine that drifts within a round favours no place).
 
-frames/s counts only the training loop (not imports, not the final evaluation); start-up is
-the recipe's time from the process's launch to its first collected batch (the first
-``metrics.csv`` row's appearance, less that iteration's update and bookkeeping); peak memory is the largest summed resident set of the contender's process tree; steal is the
-share of the machine's CPU time the hypervisor gave to others during each run (``/proc/stat``),
-the largest over a contender's rounds: a round with steal ran on less CPU than it was given.
+Measured per run: **steady** frames/s, the frames of the iterations after the first
+``--warmup`` over their time (a recipe iteration from ``metrics.csv``'s ``wall_time``, an SB3
+iteration from rollout start to rollout start); **whole** frames/s, all frames over the
+training loop's time (compile included); **start-up**, the recipe's time from the process's
+launch to its first collected batch (the first ``metrics.csv`` row's appearance, less that
+iteration's update and bookkeeping); **warm-up**, the first ``--warmup`` iterations' time
+beyond what the steady rate would take (the compile, mostly); peak memory, the largest summed
+resident set of the process tree; steal, the share of the machine's CPU time the hypervisor
+gave to others during the run (``/proc/stat``), the largest over the rounds. Ratios are of the
+medians and paired (median over rounds of the ratio within a round) with a 95 % percentile
+bootstrap interval of the paired median (whole rounds resampled).
+
+``--whole-frames N`` adds, after the rounds, one run of N frames of every contender per
+setting, timed from launch to exit (set-up, compile and the training loop; the recipe's final
+evaluation is one 1-step episode).
 """
 
 from __future__ import annotations
@@ -47,6 +54,8 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -80,9 +89,10 @@ def tree_rss(root: int) -> int:
 
 def run_measured(
     cmd: list[str], first_row: Path | None = None
-) -> tuple[subprocess.CompletedProcess, int, float]:
-    """Runs ``cmd``, polling the memory of its process tree; returns the result, the peak RSS
-    and the seconds from the launch until ``first_row`` held a data row (nan without one)."""
+) -> tuple[subprocess.CompletedProcess, int, float, float]:
+    """Runs ``cmd``, polling the memory of its process tree; returns the result, the peak RSS,
+    the seconds from the launch until ``first_row`` held a data row (nan without one) and the
+    seconds from the launch to the exit."""
     with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
         launched = time.perf_counter()
         proc = subprocess.Popen(cmd, cwd=ROOT, stdout=out, stderr=err, text=True)
@@ -93,12 +103,13 @@ def run_measured(
             if waiting and first_row.exists() and first_row.read_text().count("\n") >= 2:
                 appeared = time.perf_counter() - launched
             time.sleep(0.02 if waiting else 0.2)
+        elapsed = time.perf_counter() - launched
         out.seek(0)
         err.seek(0)
         result = subprocess.CompletedProcess(cmd, proc.returncode, out.read(), err.read())
     if result.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed:\n{result.stderr[-3000:]}")
-    return result, peak, appeared
+    return result, peak, appeared, elapsed
 
 
 def cpu_ticks() -> tuple[int, int]:
@@ -117,36 +128,109 @@ def steal_share(before: tuple[int, int], after: tuple[int, int]) -> float:
     return 100.0 * (after[0] - before[0]) / total if total > 0 else 0.0
 
 
-PHASES: dict[str, list[dict[str, float]]] = {}  # recipe contender -> per-run phase medians
-STARTUP: dict[str, list[float]] = {}  # recipe contender -> seconds to the first batch, per run
+SETTINGS = {  # setting -> (the recipe's experiment, its training horizon, raw-stepping envs)
+    "standard": ("standard", 1000, 8),
+    "paper": ("paper", 512, 16),
+}
+COMPILE_KEYS = ("step", "advantage", "policy", "loss")
+VARIANTS = {  # the recipe's compile keys set to true; the others false
+    "eager": (),
+    "step": ("step", "advantage"),
+    "step+policy": ("step", "advantage", "policy"),
+    "loss+policy": ("loss", "policy"),
+}
+
+
+@dataclass
+class Run:
+    """One contender run's measurements (nan where a contender has none)."""
+
+    steady: float  # frames/s after the warm-up iterations
+    whole: float  # frames/s over the whole training loop
+    startup: float = math.nan  # s, launch to the first collected batch
+    warmup: float = math.nan  # s, the warm-up iterations' time beyond the steady rate
+    elapsed: float = math.nan  # s, launch to exit
+    peak: int = 0  # bytes
+    phases: dict[str, float] = field(default_factory=dict)  # s per iteration, after warm-up
+
+
+def steady_state(frames: list[int], ends: list[float], warmup: int) -> tuple[float, float]:
+    """``(steady frames/s, warm-up seconds)`` from the cumulative frames and end times of each
+    iteration: the rate over the iterations after the first ``warmup`` (all but the first when
+    there are no more), and the first iterations' time beyond that rate."""
+    warmup = min(warmup, len(frames) - 1) if len(frames) > 1 else 0
+    f0, t0 = (frames[warmup - 1], ends[warmup - 1]) if warmup else (0, 0.0)
+    rate = (frames[-1] - f0) / (ends[-1] - t0)
+    return rate, t0 - f0 / rate
+
+
+def default_variant(experiment: str) -> str:
+    """The variant whose compile keys are the experiment's own."""
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(str(ROOT / "configs"), version_base="1.3"):
+        cfg = compose("config", overrides=[f"experiment={experiment}"])
+    on = tuple(key for key in COMPILE_KEYS if cfg.compile[key])
+    return next((name for name, keys in VARIANTS.items() if set(keys) == set(on)), "+".join(on))
 
 
 def recipe(
-    uncertainty: float, frames: int, workdir: Path, tag: str, *extra: str, name: str = "", seed=0
-) -> tuple[float, int]:
-    run_dir = workdir / tag
+    experiment: str, *overrides: str, frames: int, workdir: Path, tag: str, seed=0, warmup=10
+) -> Run:
+    """One recipe run of ``frames`` frames in ``workdir / tag_seed_frames``."""
+    run_dir = workdir / f"{tag}_{seed}_{frames}"
     cmd = [
-        sys.executable, "recipes/ppo_ue.py", "experiment=paper", f"ue.uncertainty={uncertainty}",
-        f"seed={seed}",
-        f"collector.total_frames={frames}", "eval.episodes=1", "eval.max_steps=1",
-        f"eval.interval={10**9}", f"checkpoint.interval={10**9}", f"hydra.run.dir={run_dir}",
-        *extra,
+        sys.executable, "recipes/ppo_ue.py", f"experiment={experiment}", "ue.uncertainty=0.96",
+        f"seed={seed}", f"collector.total_frames={frames}", "eval.episodes=1",
+        "eval.max_steps=1", "eval.final_horizons=[]", f"eval.interval={10**9}",
+        f"checkpoint.interval={10**9}", f"hydra.run.dir={run_dir}", *overrides,
     ]  # fmt: skip
-    _, peak, appeared = run_measured(cmd, first_row=run_dir / "metrics.csv")
+    _, peak, appeared, elapsed = run_measured(cmd, first_row=run_dir / "metrics.csv")
     lines = (run_dir / "metrics.csv").read_text().strip().splitlines()
     header = lines[0].split(",")
     rows = [dict(zip(header, line.split(","), strict=True)) for line in lines[1:]]
-    first, name = rows[0], name or f"recipe U={uncertainty}"
-    STARTUP.setdefault(name, []).append(
-        appeared - float(first["time_update"]) - float(first["time_sync"])
+    steady, warm = steady_state(
+        [int(r["frames"]) for r in rows], [float(r["wall_time"]) for r in rows], warmup
     )
-    PHASES.setdefault(name, []).append(
-        {
-            phase: statistics.median(float(r[f"time_{phase}"]) for r in rows[1:] or rows)
-            for phase in ("collect", "update", "sync")
-        }
+    first = rows[0]
+    return Run(
+        steady=steady,
+        whole=int(rows[-1]["frames"]) / float(rows[-1]["wall_time"]),
+        startup=appeared - float(first["time_update"]) - float(first["time_sync"]),
+        warmup=warm,
+        elapsed=elapsed,
+        peak=peak,
+        phases={
+            phase: statistics.median(float(r[f"time_{phase}"]) for r in rows[warmup:] or rows)
+            for phase in ("collect", "advantage", "update", "sync")
+        },
     )
-    return int(rows[-1]["frames"]) / float(rows[-1]["wall_time"]), peak
+
+
+def contender(
+    which: str,
+    n_envs: int,
+    horizon: int,
+    *extra: str,
+    frames: int,
+    workdir: Path,
+    seed=0,
+    warmup=10,
+) -> Run:
+    """One run of ``benchmarks/contenders.py which``."""
+    cmd = [
+        sys.executable, "benchmarks/contenders.py", which, f"--frames={frames}",
+        f"--n-envs={n_envs}", f"--horizon={horizon}", f"--seed={seed}", *extra,
+    ]  # fmt: skip
+    result, peak, _, elapsed = run_measured(cmd)
+    data = json.loads(result.stdout.strip().splitlines()[-1])
+    whole = data["frames"] / data["seconds"]
+    steady, warm = whole, math.nan
+    if "iteration_starts" in data:
+        ends = data["iteration_starts"][1:]
+        per = data["frames"] / len(ends)
+        steady, warm = steady_state([round(per * (i + 1)) for i in range(len(ends))], ends, warmup)
+    return Run(steady=steady, whole=whole, warmup=warm, elapsed=elapsed, peak=peak)
 
 
 def paired_interval(
@@ -160,20 +244,6 @@ def paired_interval(
     medians = sorted(statistics.median(rng.choices(ratios, k=len(ratios))) for _ in range(draws))
     tail = (1.0 - level) / 2
     return medians[int(tail * (draws - 1))], medians[int((1.0 - tail) * (draws - 1))]
-
-
-def contender(which: str, frames: int, n_envs: int, seed: int = 0) -> tuple[float, int]:
-    cmd = [
-        sys.executable,
-        "benchmarks/contenders.py",
-        which,
-        f"--frames={frames}",
-        f"--n-envs={n_envs}",
-        f"--seed={seed}",
-    ]
-    result, peak, _ = run_measured(cmd)
-    data = json.loads(result.stdout.strip().splitlines()[-1])
-    return data["frames"] / data["seconds"], peak
 
 
 def machine() -> str:
@@ -200,152 +270,173 @@ def commit() -> str:
         return "unknown"
 
 
+def ratio_rows(values: dict[str, list[float]], ours: str, others: list[tuple[str, str]]):
+    med = {name: statistics.median(v) for name, v in values.items()}
+    lines = []
+    for other, note in others:
+        rounds = [a / b for a, b in zip(values[ours], values[other], strict=True)]
+        low, high = paired_interval(values[ours], values[other])
+        lines.append(
+            f"| {ours} / {other}{note} | {med[ours] / med[other]:.2f} "
+            f"| {statistics.median(rounds):.2f} | {low:.2f}–{high:.2f} "
+            f"| {', '.join(f'{r:.2f}' for r in rounds)} |"
+        )
+    return lines
+
+
+def fmt(value: float, digits: int = 0) -> str:
+    return "–" if math.isnan(value) else f"{value:,.{digits}f}"
+
+
+def report(setting: str, runs: dict[str, list[Run]], default: str, whole: dict[str, Run]):
+    """The markdown tables of one setting."""
+    experiment, horizon, _ = SETTINGS[setting]
+    steady = {name: [r.steady for r in rs] for name, rs in runs.items()}
+    lines = [
+        f"### `experiment={experiment}` (Walker2d-v5, training horizon {horizon})",
+        "",
+        "| contender | steady frames/s (median) | min | max | whole-loop frames/s "
+        "| start-up (s) | warm-up (s) | peak RSS (MiB) | steal (max, %) |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for name, rs in runs.items():
+
+        def med(attr: str, rs: list[Run] = rs) -> float:
+            return statistics.median(getattr(r, attr) for r in rs)
+
+        lines.append(
+            f"| {name} | {fmt(med('steady'))} | {fmt(min(steady[name]))} "
+            f"| {fmt(max(steady[name]))} | {fmt(med('whole'))} | {fmt(med('startup'), 1)} "
+            f"| {fmt(med('warmup'), 1)} | {max(r.peak for r in rs) / 2**20:,.0f} "
+            f"| {max(STEAL[setting, name]):.1f} |"
+        )
+    ours = f"recipe {default} (default)"
+    sb3 = [name for name in runs if name.startswith("SB3")]
+    others = [(n, "") for n in runs if n.startswith("recipe") and n != ours]
+    if sb3:
+        others.append((max(sb3, key=lambda n: statistics.median(steady[n])), " (the better SB3)"))
+    others += [(n, " (the ceiling)") for n in runs if n.startswith("raw")]
+    lines += [
+        "",
+        "| steady-state ratio | of medians | paired | 95 % interval of paired | per round |",
+        "|---|---:|---:|---:|---|",
+        *ratio_rows(steady, ours, others),
+        "",
+        "| recipe: s per 2,048-frame iteration after warm-up (median) | collection "
+        "| GAE | epochs | rest |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    for name, rs in runs.items():
+        if rs[0].phases:
+            ph = {p: statistics.median(r.phases[p] for r in rs) for p in rs[0].phases}
+            lines.append(
+                f"| {name} | {ph['collect']:.3f} | {ph['advantage']:.3f} "
+                f"| {ph['update'] - ph['advantage']:.3f} | {ph['sync']:.3f} |"
+            )
+    if whole:
+        best = min((n for n in whole if n.startswith("SB3")), key=lambda n: whole[n].elapsed,
+                   default=None)  # fmt: skip
+        lines += [
+            "",
+            "| whole run, launch to exit | frames | wall time (min) | ratio to the better SB3 |",
+            "|---|---:|---:|---:|",
+        ]
+        for name, run in whole.items():
+            rel = f"{run.elapsed / whole[best].elapsed:.2f}" if best else "–"
+            lines.append(f"| {name} | {WHOLE_FRAMES[0]:,} | {run.elapsed / 60:.1f} | {rel} |")
+    return lines
+
+
+STEAL: dict[tuple[str, str], list[float]] = {}
+WHOLE_FRAMES: list[int] = [0]
+
+
+def run_setting(setting: str, args, workdir: Path, has_sb3: bool) -> list[str]:
+    """The rounds (and whole runs) of one setting; its report's lines."""
+    experiment, horizon, raw_envs = SETTINGS[setting]
+    default = default_variant(experiment)
+    contenders = {}
+    for variant in dict.fromkeys([default, *args.variants]):
+        keys = VARIANTS.get(variant, ())
+        # every compile key set; a default that is no listed variant keeps the experiment's
+        overrides = [f"compile.{k}={str(k in keys).lower()}" for k in COMPILE_KEYS]
+        if variant not in VARIANTS:
+            overrides = []
+        name = f"recipe {variant}" + (" (default)" if variant == default else "")
+        contenders[name] = partial(
+            recipe, experiment, *overrides, tag=f"{setting}_{variant}", warmup=args.warmup
+        )
+    if args.device:
+        contenders[f"recipe {default}, device={args.device}"] = partial(
+            recipe, experiment, f"device={args.device}", tag=f"{setting}_device",
+            warmup=args.warmup,
+        )  # fmt: skip
+    for n in args.sb3_envs if has_sb3 else ():
+        contenders[f"SB3 PPO n_envs={n}"] = partial(
+            contender, "sb3", n, horizon, f"--setting={setting}", warmup=args.warmup
+        )
+    raw = args.raw_envs or raw_envs
+    contenders[f"raw stepping x{raw}"] = partial(contender, "raw", raw, horizon)
+
+    runs: dict[str, list[Run]] = {name: [] for name in contenders}
+    for i in range(args.repeats):
+        order = list(contenders.items())
+        for name, run in order if i % 2 == 0 else order[::-1]:
+            ticks = cpu_ticks()
+            result = run(frames=args.frames, workdir=workdir, seed=i)
+            STEAL.setdefault((setting, name), []).append(steal_share(ticks, cpu_ticks()))
+            runs[name].append(result)
+            print(
+                f"{setting} round {i + 1}/{args.repeats} {name}: {result.steady:.0f} frames/s "
+                f"steady, {result.whole:.0f} whole",
+                file=sys.stderr,
+            )
+    whole = {}
+    for name, run in contenders.items() if args.whole_frames else ():
+        if not name.startswith("raw"):
+            whole[name] = run(frames=args.whole_frames, workdir=workdir, seed=0)
+            print(f"{setting} whole {name}: {whole[name].elapsed:.0f} s", file=sys.stderr)
+    return report(setting, runs, default, whole)
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--frames", type=int, default=100_000)
+    parser.add_argument(
+        "--settings", nargs="+", choices=sorted(SETTINGS), default=["standard", "paper"]
+    )
+    parser.add_argument("--frames", type=int, default=81_920, help="frames per run of the rounds")
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--raw-envs", type=int, default=16)
-    parser.add_argument(
-        "--sb3-envs", type=int, nargs="+", default=[1, 8], help="SB3 PPO with these n_envs"
-    )
+    parser.add_argument("--warmup", type=int, default=10, help="iterations before the steady state")
+    parser.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS))
+    parser.add_argument("--sb3-envs", type=int, nargs="+", default=[1, 8])
+    parser.add_argument("--raw-envs", type=int, default=None, help="default: the setting's")
+    parser.add_argument("--whole-frames", type=int, default=0, help="also one run of N frames each")
+    parser.add_argument("--device", default=None, help="also the default with device=DEVICE")
     parser.add_argument("--markdown", type=Path, default=None, help="also write the report here")
-    parser.add_argument(
-        "--compile",
-        action="store_true",
-        help="also the recipe with compile.loss=true compile.policy=true",
-    )
-    parser.add_argument(
-        "--device", default=None, help="also the recipe with device=DEVICE (e.g. cuda)"
-    )
     args = parser.parse_args(argv)
+    has_sb3 = importlib.util.find_spec("stable_baselines3") is not None
+    WHOLE_FRAMES[0] = args.whole_frames
 
-    contenders = {
-        "recipe U=0.96": lambda wd, i: recipe(0.96, args.frames, wd, f"u096_{i}", seed=i),
-        "recipe U=1.0": lambda wd, i: recipe(1.0, args.frames, wd, f"u100_{i}", seed=i),
-    }
-    if args.compile:
-        compiled = "recipe U=0.96, compiled"
-        contenders[compiled] = lambda wd, i: recipe(
-            0.96, args.frames, wd, f"u096_compiled_{i}", "compile.loss=true",
-            "compile.policy=true", name=compiled, seed=i,
-        )  # fmt: skip
-    if args.device:
-        on_device = f"recipe U=0.96, {args.device}"
-        contenders[on_device] = lambda wd, i: recipe(
-            0.96, args.frames, wd, f"u096_device_{i}", f"device={args.device}",
-            name=on_device, seed=i,
-        )  # fmt: skip
-    skipped = []
-    if importlib.util.find_spec("stable_baselines3") is not None:
-        for n in args.sb3_envs:
-            contenders[f"SB3 PPO n_envs={n}"] = lambda wd, i, n=n: contender(
-                "sb3", args.frames, n, i
-            )
-    else:
-        skipped.append('SB3 PPO (not installed: pip install -e ".[bench]")')
-    contenders[f"raw stepping x{args.raw_envs}"] = lambda wd, i: contender(
-        "raw", args.frames, args.raw_envs, i
-    )
-
-    fps: dict[str, list[float]] = {name: [] for name in contenders}
-    peaks: dict[str, int] = dict.fromkeys(contenders, 0)
-    steal: dict[str, float] = dict.fromkeys(contenders, 0.0)
+    out = []
     with tempfile.TemporaryDirectory() as workdir:
-        for i in range(args.repeats):  # alternate: each round runs every contender once
-            order = list(contenders.items())
-            for name, run in order if i % 2 == 0 else order[::-1]:
-                ticks = cpu_ticks()
-                value, peak = run(Path(workdir), i)
-                stolen = steal_share(ticks, cpu_ticks())
-                fps[name].append(value)
-                peaks[name] = max(peaks[name], peak)
-                steal[name] = max(steal[name], stolen)
-                print(
-                    f"round {i + 1}/{args.repeats} {name}: {value:.0f} frames/s "
-                    f"(steal {stolen:.1f} %)",
-                    file=sys.stderr,
-                )
+        for setting in args.settings:
+            out += [*run_setting(setting, args, Path(workdir), has_sb3), ""]
 
     gate_cost = json.loads(
         run_measured(
-            [
-                sys.executable,
-                "benchmarks/contenders.py",
-                "gate",
-                f"--frames={args.frames}",
-                "--n-envs=16",
-            ]
+            [sys.executable, "benchmarks/contenders.py", "gate", "--frames=20000", "--n-envs=16"]
         )[0]
         .stdout.strip()
         .splitlines()[-1]
     )
-    med = {name: statistics.median(v) for name, v in fps.items()}
-    lines = [
-        "| contender | frames/s median | min | max | peak RSS (MiB) | steal (max, %) |",
-        "|---|---:|---:|---:|---:|---:|",
-    ]
-    for name, values in fps.items():
-        lines.append(
-            f"| {name} | {med[name]:.0f} | {min(values):.0f} | {max(values):.0f} "
-            f"| {peaks[name] / 2**20:.0f} | {steal[name]:.1f} |"
-        )
-    ours = med["recipe U=0.96"]
-    pairs = [("recipe U=1.0", " (the gate's cost)")]
-    for name in med:
-        if name.startswith("recipe U=0.96, "):
-            pairs.append((name, ""))
-    sb3 = [name for name in med if name.startswith("SB3")]
-    if sb3:
-        pairs.append((max(sb3, key=med.get), " (the better SB3)"))
-    pairs.append((next(name for name in med if name.startswith("raw")), " (the ceiling)"))
-    lines += [
-        "",
-        "| ratio | of medians | paired (median of per-round ratios) | 95 % interval of paired "
-        "(bootstrap over rounds) | per round |",
-        "|---|---:|---:|---:|---|",
-    ]
-    for other, note in pairs:
-        rounds = [a / b for a, b in zip(fps["recipe U=0.96"], fps[other], strict=True)]
-        low, high = paired_interval(fps["recipe U=0.96"], fps[other])
-        lines.append(
-            f"| recipe U=0.96 / {other}{note} | {ours / med[other]:.2f} "
-            f"| {statistics.median(rounds):.2f} | {low:.2f}–{high:.2f} "
-            f"| {', '.join(f'{r:.2f}' for r in rounds)} |"
-        )
-    lines.append("")
-    lines.append(
-        f"1M frames of `experiment=paper` at the median rate: {1e6 / ours / 60:.1f} min of "
-        "training loop."
-    )
-    lines += [
-        "",
-        "| recipe: start-up, launch to first batch (s) | median | min | max |",
-        "|---|---:|---:|---:|",
-    ]
-    for name, values in STARTUP.items():
-        lines.append(
-            f"| {name} | {statistics.median(values):.1f} | {min(values):.1f} | {max(values):.1f} |"
-        )
-    lines.append(
+    out.append(
         f"Policy forward per vector step (16 envs, threshold at the median ratio): bare actor "
         f"{gate_cost['bare_us']:.0f} µs, UncertaintyGate {gate_cost['gate_us']:.0f} µs "
-        f"({gate_cost['gate_us'] / gate_cost['bare_us']:.2f}x): the gate's own cost, free of "
-        "learning dynamics."
+        f"({gate_cost['gate_us'] / gate_cost['bare_us']:.2f}x)."
     )
-    lines += [
-        "",
-        "| recipe: ms per 2,048-frame iteration (median) | collection | GAE + epochs | rest |",
-        "|---|---:|---:|---:|",
-    ]
-    for name, runs in PHASES.items():
-        med_phase = {p: statistics.median(r[p] for r in runs) * 1e3 for p in runs[0]}
-        lines.append(
-            f"| {name} | {med_phase['collect']:.0f} | {med_phase['update']:.0f} "
-            f"| {med_phase['sync']:.0f} |"
-        )
-    for name in skipped:
-        lines.append(f"Skipped: {name}.")
-    table = "\n".join(lines)
+    if not has_sb3:
+        out.append('Skipped: SB3 PPO (not installed: pip install -e ".[bench]").')
+    table = "\n".join(out)
     print(table)
     if args.markdown:
         command = "python benchmarks/throughput.py " + " ".join(
@@ -355,7 +446,8 @@ def main(argv: list[str] | None = None) -> None:
             f"Command: `{command.strip()}`  \n"
             f"Commit: `{commit()}`  \n"
             f"Machine: {machine()}  \n"
-            f"Frames per contender run: {args.frames}, repeats: {args.repeats}\n\n"
+            f"Frames per run: {args.frames:,}, rounds: {args.repeats}, warm-up iterations: "
+            f"{args.warmup}\n\n"
         )
         args.markdown.write_text(header + table + "\n")
 

@@ -1,14 +1,22 @@
-"""The cost of one PPO update of ``experiment=paper`` (80 epochs over a full 2,048-frame batch),
-split into its parts, with the recipe's own builders and epoch body.
+"""The cost of one PPO update (the epochs over one 2,048-frame batch), split into its parts,
+with the recipe's own builders and gradient step, against the update's bare arithmetic.
 
-    python benchmarks/update.py                       # eager ClipPPOLoss, 1 thread
-    python benchmarks/update.py --threads 2 --compile # also torch.compile of the loss
+    python benchmarks/update.py --setting standard    # 10 epochs x 32 minibatches of 64
+    python benchmarks/update.py --setting paper --threads 2   # 80 full-batch epochs
 
-The epoch body is the recipe's: ``loss(batch)``, the sum of the ``loss_*`` terms,
-``zero_grad()``, ``backward()``, ``clip_grad_norm_`` per network, ``Adam(fused=True).step()``.
-Each part is timed with ``time.perf_counter`` around it (the CPU runs synchronously; on a GPU
-each timestamp waits for the device), over ``--updates`` updates after one warm-up update (the
-compile, when asked for, happens there). Prints milliseconds per update, median over updates.
+Rows, each over ``--updates`` updates after one warm-up update (where a compile happens):
+
+- ``eager, split``: the recipe's step, ``recipes.update.make_update``, unrolled so that each part
+  can be timed with ``time.perf_counter`` around it: ``loss(batch)`` and the sum of its
+  ``loss_*`` terms, ``zero_grad()``, ``backward()``, ``clip_grad_norm_`` per network,
+  ``Adam(fused=True).step()`` (on a GPU each timestamp waits for the device);
+- ``eager``, ``compile.loss``, ``compile.step``: ``make_update`` itself, the loss module
+  compiled or the whole step compiled (as the recipe's keys do), timed per update;
+- ``arithmetic``: the same actor and critic networks' forward on the minibatch, a scalar of
+  their outputs, ``backward()`` and the same Adam step: the matrix work of an update without
+  the loss's distributions, ratios, clipping and diagnostics (a floor, not a loss).
+
+Prints milliseconds per update, median over updates, and the warm-up update's seconds.
 """
 
 from __future__ import annotations
@@ -23,15 +31,17 @@ from tensordict import TensorDict
 
 from recipes.factories import make_loss, make_models, resolve_device
 from recipes.ppo_ue import CONFIGS
+from recipes.update import make_optimizer, make_update
 
 BATCH = 2048
 PARTS = ("forward", "zero_grad", "backward", "clip", "step")
 
 
-def build(device: torch.device, seed: int = 0):
-    """The recipe's actor, critic and loss on ``device``, and a batch shaped like a real one."""
+def build(setting: str, device: torch.device, seed: int = 0):
+    """The recipe's config, actor, critic and loss on ``device``, and a batch shaped like a
+    real one."""
     with initialize_config_dir(CONFIGS, version_base="1.3"):
-        cfg = compose("config", overrides=["experiment=paper"])
+        cfg = compose("config", overrides=[f"experiment={setting}"])
     torch.manual_seed(seed)
     actor, critic, _ = make_models(cfg, device=device)
     loss = make_loss(cfg.loss, actor, critic)
@@ -54,11 +64,23 @@ def build(device: torch.device, seed: int = 0):
     return cfg, actor, critic, loss, batch
 
 
-def update(cfg, actor, critic, loss_fn, batch, optim, timings: dict[str, float]) -> None:
+def minibatches(cfg, batch):
+    """One update's minibatches: ``epochs`` passes over fixed shuffles of the batch."""
+    size = cfg.optim.minibatch_size
+    g = torch.Generator().manual_seed(0)
+    return [
+        batch[idx.to(batch.device)] if size < BATCH else batch
+        for _ in range(cfg.optim.epochs)
+        for idx in (torch.randperm(BATCH, generator=g).split(size) if size < BATCH else [None])
+    ]
+
+
+def split_update(cfg, actor, critic, loss_fn, optim, batches, timings: dict[str, float]) -> None:
+    """The recipe's gradient step unrolled, each part timed."""
     clip_groups = [list(actor.parameters()), list(critic.parameters())]
-    sync = torch.cuda.synchronize if batch.device.type == "cuda" else (lambda: None)
+    sync = torch.cuda.synchronize if batches[0].device.type == "cuda" else (lambda: None)
     clock = time.perf_counter
-    for _ in range(cfg.optim.epochs):
+    for batch in batches:
         t0 = clock()
         terms = loss_fn(batch)
         loss = sum(v for k, v in terms.items() if k.startswith("loss_"))
@@ -80,43 +102,81 @@ def update(cfg, actor, critic, loss_fn, batch, optim, timings: dict[str, float])
             timings[part] += b - a
 
 
+def arithmetic_step(actor, critic, optim):
+    """The networks' forward and backward and the Adam step, nothing of the loss."""
+
+    def step(batch):
+        out = actor.get_dist_params(batch.select("observation").clone())  # loc, scale
+        value = critic(batch.select("observation").clone())
+        (out["loc"].sum() + value["state_value"].sum()).backward()
+        optim.step()
+        optim.zero_grad()
+
+    return step
+
+
+def timed(step, batches, updates: int, sync) -> tuple[float, list[float]]:
+    """``(warm-up seconds, seconds per update)`` of ``step`` over ``batches``."""
+    start = time.perf_counter()
+    for batch in batches:
+        step(batch)
+    sync()
+    warm = time.perf_counter() - start
+    runs = []
+    for _ in range(updates):
+        start = time.perf_counter()
+        for batch in batches:
+            step(batch)
+        sync()
+        runs.append(time.perf_counter() - start)
+    return warm, runs
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--updates", type=int, default=10)
+    parser.add_argument("--setting", choices=["standard", "paper"], default="standard")
+    parser.add_argument("--updates", type=int, default=5)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--device", default="cpu")
-    parser.add_argument("--compile", action="store_true", help="also torch.compile(loss)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     device = resolve_device(args.device)
-    variants = {
-        "ClipPPOLoss": False,
-        **({"ClipPPOLoss, torch.compile": True} if args.compile else {}),
-    }
+    sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
+
+    cfg, actor, critic, loss, batch = build(args.setting, device)
+    batches = minibatches(cfg, batch)
     print(
-        f"one update of experiment=paper: 80 epochs x {BATCH} samples, {args.threads} thread(s), "
-        f"{device}; ms per update, median of {args.updates}"
+        f"one update of experiment={args.setting}: {cfg.optim.epochs} epochs x "
+        f"{len(batches) // cfg.optim.epochs} minibatch(es) of {cfg.optim.minibatch_size}, "
+        f"{args.threads} thread(s), {device}; ms per update, median of {args.updates}"
     )
-    print("| variant | " + " | ".join(PARTS) + " | total |")
-    print("|---|" + "---:|" * (len(PARTS) + 1))
-    for name, compiled in variants.items():
-        cfg, actor, critic, loss, batch = build(device)
-        loss_fn = torch.compile(loss) if compiled else loss
-        optim = torch.optim.Adam(
-            loss.parameters(), lr=cfg.optim.lr, eps=cfg.optim.adam_eps, fused=True
-        )
-        started = time.perf_counter()
-        update(cfg, actor, critic, loss_fn, batch, optim, dict.fromkeys(PARTS, 0.0))  # warm-up
-        warm_up = time.perf_counter() - started
-        runs = []
-        for _ in range(args.updates):
-            timings = dict.fromkeys(PARTS, 0.0)
-            update(cfg, actor, critic, loss_fn, batch, optim, timings)
-            runs.append(timings)
-        med = {p: 1e3 * statistics.median(r[p] for r in runs) for p in PARTS}
-        total = 1e3 * statistics.median(sum(r.values()) for r in runs)
-        cells = " | ".join(f"{med[p]:.1f}" for p in PARTS)
-        print(f"| {name} | {cells} | {total:.1f} |   (warm-up update {warm_up:.1f} s)")
+    print("| variant | " + " | ".join(PARTS) + " | total | warm-up update (s) |")
+    print("|---|" + "---:|" * (len(PARTS) + 2))
+    optim = make_optimizer(loss.parameters(), lr=3e-4, eps=1e-5, tensor_lr=False)
+    split_update(cfg, actor, critic, loss, optim, batches, dict.fromkeys(PARTS, 0.0))
+    runs = []
+    for _ in range(args.updates):
+        timings = dict.fromkeys(PARTS, 0.0)
+        split_update(cfg, actor, critic, loss, optim, batches, timings)
+        runs.append(timings)
+    med = {p: 1e3 * statistics.median(r[p] for r in runs) for p in PARTS}
+    total = 1e3 * statistics.median(sum(r.values()) for r in runs)
+    print(f"| eager, split | {' | '.join(f'{med[p]:.1f}' for p in PARTS)} | {total:.1f} | |")
+
+    blank = " | ".join("" for _ in PARTS)
+    for name in ("eager", "compile.loss", "compile.step", "arithmetic"):
+        cfg, actor, critic, loss, batch = build(args.setting, device)
+        batches = minibatches(cfg, batch)
+        optim = make_optimizer(loss.parameters(), lr=3e-4, eps=1e-5, tensor_lr=True)
+        clip_groups = [list(actor.parameters()), list(critic.parameters())]
+        if name == "arithmetic":
+            step = arithmetic_step(actor, critic, optim)
+        else:
+            loss_fn = torch.compile(loss) if name == "compile.loss" else loss
+            step = make_update(loss_fn, optim, clip_groups, cfg.optim.max_grad_norm)
+            step = torch.compile(step) if name == "compile.step" else step
+        warm, times = timed(step, batches, args.updates, sync)
+        print(f"| {name} | {blank} | {1e3 * statistics.median(times):.1f} | {warm:.1f} |")
 
 
 if __name__ == "__main__":

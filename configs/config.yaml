@@ -13,17 +13,21 @@ device: auto           # models, GAE and the update: auto (cuda when present, el
                        # collection always runs on CPU workers, which get the weights after each update
 threads:               # torch.set_num_threads per phase (docs/performance.md)
   collect: 1           # small per-step forwards: extra threads only cost
-  train: 2             # full-batch epochs: both cores help
+  train: ${cores:}     # the update: every core available to the process (2 on a 2-core machine)
 
-compile:               # torch.compile, as in TorchRL's sota recipes (off: see docs/performance.md)
-  loss: false          # the loss module of the update
+compile:               # torch.compile, as in TorchRL's sota ppo_mujoco.py (docs/performance.md)
+  step: false          # the whole gradient step: loss forward, backward, both clips, Adam's step
+  advantage: false     # the GAE module
   policy: false        # the collector's policy (the collector's compile_policy)
+  loss: false          # the loss module's forward alone (inside compile.step: leave it false)
   mode: null           # torch.compile mode (null: the default)
 
 collector:
   frames_per_batch: 2048     # T_u, the update interval
   total_frames: 1_000_000    # T
-  workers: 2                 # 1: Collector in-process; >1: MultiSyncCollector, one vector env each
+  envs: 32                   # environments over all workers: a batch is frames_per_batch / envs steps of each
+  workers: ${workers:${collector.envs}}   # 1: Collector in-process; >1: MultiSyncCollector, one vector
+                             # env of envs / workers each; default: the available cores, a divisor of envs
 
 ue:
   uncertainty: 0.96          # U; 1.0 is plain PPO

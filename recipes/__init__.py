@@ -4,3 +4,7 @@ Installed with the project (``pip install -e .``), so that the helpers are impor
 ``recipes.<module>`` from the script, the tests and the worker processes of Hydra's launchers
 alike, with no path set by hand.
 """
+
+from recipes.cores import register_resolvers
+
+register_resolvers()  # ${cores:}, ${workers:...}, ${per_worker:...} in configs/

@@ -8,12 +8,14 @@ from __future__ import annotations
 
 import importlib.util
 import numbers
+import os
+import shutil
 from collections.abc import Callable
 from typing import Any
 
 from omegaconf import DictConfig, ListConfig
 
-from recipes.factories import ACTIVATIONS, LOSSES
+from recipes.factories import ACTIVATIONS, LOSSES, resolve_device
 from recipes.vector_env import non_box_spaces
 
 COMPILE_MODES = ("default", "reduce-overhead", "max-autotune", "max-autotune-no-cudagraphs")
@@ -97,6 +99,13 @@ def _hidden(cfg, key):
     )
 
 
+def cpp_compiler() -> str | None:
+    """The C++ compiler torch.compile's CPU backend would call (``$CXX``, else g++, clang++ or
+    c++ on the PATH), or None."""
+    candidates = [os.environ["CXX"]] if os.environ.get("CXX") else ["g++", "clang++", "c++"]
+    return next((path for name in candidates if (path := shutil.which(name))), None)
+
+
 def known_env_ids() -> set[str]:
     import gymnasium as gym
 
@@ -123,14 +132,35 @@ def validate(cfg: DictConfig) -> None:
     _positive_int(cfg, "threads.collect")
     _positive_int(cfg, "threads.train")
     _device(cfg, "device")
-    _boolean(cfg, "compile.loss")
-    _boolean(cfg, "compile.policy")
+    for part in ("step", "advantage", "policy", "loss"):
+        _boolean(cfg, f"compile.{part}")
+    if _get(cfg, "compile.step") and _get(cfg, "compile.loss"):
+        raise ConfigError(
+            "compile.loss",
+            True,
+            "false with compile.step=true (the compiled update holds the loss)",
+        )
     _check(
         cfg,
         "compile.mode",
         lambda v: v is None or v in COMPILE_MODES,
         f"null or one of {', '.join(COMPILE_MODES)}",
     )
+    # what compiles for the CPU: the collector's policy always, the rest unless on CUDA
+    on_cpu = resolve_device(_get(cfg, "device")).type == "cpu"
+    compiled = [
+        part
+        for part in ("step", "advantage", "policy", "loss")
+        if _get(cfg, f"compile.{part}") and (on_cpu or part == "policy")
+    ]
+    if compiled and not cpp_compiler():
+        off = " ".join(f"compile.{part}=false" for part in compiled)
+        raise ConfigError(
+            f"compile.{compiled[0]}",
+            True,
+            "needs a C++ compiler for torch.compile on the CPU (none found: install g++ or set "
+            f"CXX), or pass {off}",
+        )
 
     name = _check(cfg, "env.name", lambda v: isinstance(v, str) and v != "", "a gymnasium env id")
     if name not in known_env_ids():
@@ -140,17 +170,29 @@ def validate(cfg: DictConfig) -> None:
         raise ConfigError(
             "env.name", name, f"an env with Box observations and actions ({not_boxes})"
         )
+    envs = _positive_int(cfg, "collector.envs")
+    workers = _positive_int(cfg, "collector.workers")
+    if envs % workers:
+        raise ConfigError(
+            "collector.workers",
+            workers,
+            f"a divisor of collector.envs ({envs}), each worker stepping the same number of envs",
+        )
     num_envs = _positive_int(cfg, "env.num_envs")
+    if num_envs * workers != envs:
+        raise ConfigError(
+            "env.num_envs",
+            num_envs,
+            f"collector.envs / collector.workers ({envs} / {workers}); "
+            "set collector.envs (all workers' envs) instead",
+        )
     _positive_int(cfg, "env.max_episode_steps")
     _boolean(cfg, "env.normalize_obs")
 
-    workers = _positive_int(cfg, "collector.workers")
     fpb = _positive_int(cfg, "collector.frames_per_batch")
-    if fpb % (num_envs * workers):
+    if fpb % envs:
         raise ConfigError(
-            "collector.frames_per_batch",
-            fpb,
-            f"a multiple of env.num_envs x collector.workers ({num_envs} x {workers})",
+            "collector.frames_per_batch", fpb, f"a multiple of collector.envs ({envs})"
         )
     _check(
         cfg,

@@ -62,12 +62,12 @@ from recipes.run_io import (
     set_rng_state,
 )
 from recipes.run_lock import LOCK_FILE, RunLock, RunLocked
+from recipes.update import make_optimizer, make_update, set_lr
 from torchrl_ue import ThresholdScheduler, UncertaintyGate
 
 CONFIGS = str(Path(__file__).resolve().parents[1] / "configs")
 CHECKPOINT = "checkpoint.pt"
 FAILED = "FAILED"
-DIAGNOSTICS = ("kl_approx", "clip_fraction", "entropy")
 
 
 def minibatches(flat, size: int):
@@ -189,14 +189,28 @@ def _train(cfg: DictConfig, run_dir: Path) -> None:
         average_gae=False,
         device=device,
     )
-    optim = torch.optim.Adam(
-        loss_module.parameters(), lr=cfg.optim.lr, eps=cfg.optim.adam_eps, fused=True
+    optim = make_optimizer(
+        loss_module.parameters(),
+        lr=cfg.optim.lr,
+        eps=cfg.optim.adam_eps,
+        tensor_lr=cfg.compile.step and cfg.optim.anneal_lr,
     )
-    # the update's forward; compiled on request (compile.loss), the same module underneath
-    loss_fn = torch.compile(loss_module, mode=cfg.compile.mode) if cfg.compile.loss else loss_module
     # Clipped per network: one global norm would let the critic's (unnormalised-return) gradient
     # shrink the actor's step.
     clip_groups = [list(actor.parameters()), list(critic.parameters())]
+    # one gradient step; compile.step compiles it whole, compile.loss only the loss's forward
+    compile_kwargs = {"mode": cfg.compile.mode}
+    update = make_update(
+        torch.compile(loss_module, **compile_kwargs) if cfg.compile.loss else loss_module,
+        optim,
+        clip_groups,
+        cfg.optim.max_grad_norm,
+    )
+    if cfg.compile.step:
+        update = torch.compile(update, **compile_kwargs)
+    advantage_fn = (
+        torch.compile(advantage, **compile_kwargs) if cfg.compile.advantage else advantage
+    )
 
     # ---- resume -------------------------------------------------------------------------
     frames, iteration, wall_before = 0, 0, 0.0
@@ -247,7 +261,7 @@ def _train(cfg: DictConfig, run_dir: Path) -> None:
         total_frames=total - frames,
         postproc=guarded_schedule,
         seed=cfg.seed + iteration,  # a resumed run does not replay the same env seeds
-        compile_policy={"mode": cfg.compile.mode} if cfg.compile.policy else False,
+        compile_policy=compile_kwargs if cfg.compile.policy else False,
     )
 
     def checkpoint() -> None:
@@ -305,27 +319,20 @@ def _train(cfg: DictConfig, run_dir: Path) -> None:
             episode_returns = data["next", "episode_reward"].squeeze(-1)[done]
 
             if cfg.optim.anneal_lr:
-                for group in optim.param_groups:
-                    group["lr"] = cfg.optim.lr * (1 - (frames - data.numel()) / total)
+                set_lr(optim, cfg.optim.lr * (1 - (frames - data.numel()) / total))
 
             with torch.no_grad():
-                advantage(data)
+                advantage_fn(data)
+            advantaged = time.perf_counter()
             flat = data.reshape(-1)
             logged: dict[str, list[torch.Tensor]] = {}  # read once, after the epochs
             steps = 0
             for _ in range(cfg.optim.epochs):
                 for batch in minibatches(flat, cfg.optim.minibatch_size):
-                    terms = loss_fn(batch)
-                    loss = sum(v for k, v in terms.items() if k.startswith("loss_"))
-                    require_finite(iteration, "loss", loss.detach())
-                    optim.zero_grad()
-                    loss.backward()
-                    for params in clip_groups:
-                        torch.nn.utils.clip_grad_norm_(params, cfg.optim.max_grad_norm)
-                    optim.step()
+                    loss, terms = update(batch)
+                    require_finite(iteration, "loss", loss)
                     for key, value in terms.items():
-                        if key.startswith("loss_") or key in DIAGNOSTICS:
-                            logged.setdefault(key, []).append(value.detach().mean())
+                        logged.setdefault(key, []).append(value)
                     steps += 1
             sums = {key: torch.stack(v).sum().item() for key, v in logged.items()}
             updated = time.perf_counter()
@@ -354,9 +361,11 @@ def _train(cfg: DictConfig, run_dir: Path) -> None:
                 "lr": optim.param_groups[0]["lr"],
                 "fps": data.numel() / (now - tick),
                 # seconds of this iteration in collection (with the postproc), in GAE +
-                # epochs, and in the rest (statistics, weights to the collector)
+                # epochs (GAE alone: time_advantage), and in the rest (statistics, weights to
+                # the collector)
                 "time_collect": collected - resumed,
                 "time_update": updated - collected,
+                "time_advantage": advantaged - collected,
                 "time_sync": now - updated,
                 "wall_time": wall_before + now - start,
             }

@@ -15,6 +15,10 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 RECIPE = ROOT / "recipes" / "ppo_ue.py"
+# metrics.csv's columns that time the run: the only ones two runs of one config may differ in
+TIME_COLUMNS = frozenset(
+    {"fps", "wall_time", "time_collect", "time_update", "time_advantage", "time_sync"}
+)
 
 
 def recipe_command(run_dir: Path, *overrides: str, experiment: str = "smoke") -> list[str]:

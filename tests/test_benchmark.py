@@ -9,27 +9,43 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def test_throughput_benchmark_produces_the_table(tmp_path):
     out = tmp_path / "perf.md"
-    cmd = [sys.executable, "benchmarks/throughput.py", "--frames", "2048", "--repeats", "1",
-           "--raw-envs", "4", "--sb3-envs", "8", "--markdown", str(out)]  # fmt: skip
+    cmd = [sys.executable, "benchmarks/throughput.py", "--settings", "paper", "--frames", "6144",
+           "--repeats", "1", "--warmup", "1", "--variants", "eager", "--raw-envs", "4",
+           "--sb3-envs", "8", "--markdown", str(out)]  # fmt: skip
     proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    rows = ("| recipe U=0.96 |", "| recipe U=1.0 |", "| raw stepping x4 |")
-    for row in rows:
-        assert row in proc.stdout
-    assert "recipe U=0.96 / recipe U=1.0 (the gate's cost)" in proc.stdout
-    assert "paired" in proc.stdout
+    assert "### `experiment=paper`" in proc.stdout
+    rows = {
+        cells[0]: cells
+        for line in proc.stdout.splitlines()
+        if line.startswith("| recipe ")
+        and (cells := [c.strip() for c in line.split("|")[1:-1]])
+        and len(cells) == 9
+    }
+    # experiment=paper's default compiles the step and GAE; --variants eager adds the eager run
+    assert list(rows) == ["recipe step (default)", "recipe eager"]
+    for cells in rows.values():
+        steady, whole, startup = (float(c.replace(",", "")) for c in (cells[1], cells[4], cells[5]))
+        assert steady > 0 and whole > 0 and 0 < startup < 120
+    assert "| raw stepping x4 |" in proc.stdout
+    assert "recipe step (default) / recipe eager |" in proc.stdout
+    assert "recipe step (default) / raw stepping x4 (the ceiling)" in proc.stdout
     assert "95 % interval of paired" in proc.stdout and "per round" in proc.stdout
     assert "Policy forward per vector step" in proc.stdout and "UncertaintyGate" in proc.stdout
-    assert "ms per 2,048-frame iteration" in proc.stdout
-    startup = next(
-        line
-        for line in proc.stdout.splitlines()
-        if line.startswith("| recipe U=0.96 | ") and line.count("|") == 5
-    )
-    assert 0 < float(startup.split("|")[2]) < 120  # seconds from launch to the first batch
+    assert "s per 2,048-frame iteration after warm-up" in proc.stdout
     report = out.read_text()
     assert report.startswith("Command: `python benchmarks/throughput.py")
     assert "Machine:" in report and "| contender |" in report and "steal (max, %)" in report
+
+
+def test_steady_state_drops_the_warm_up_iterations():
+    from benchmarks.throughput import steady_state
+
+    # 4 iterations of 100 frames: the first takes 5 s (a compile), the others 1 s each
+    rate, warm = steady_state([100, 200, 300, 400], [5.0, 6.0, 7.0, 8.0], warmup=1)
+    assert rate == 100.0 and warm == 4.0
+    # one iteration only: its own rate, no warm-up to separate
+    assert steady_state([100], [2.0], warmup=10) == (50.0, 0.0)
 
 
 def test_steal_share_reads_proc_stat_deltas():

@@ -17,7 +17,20 @@ BAD_CONFIGS = [
         ["collector.frames_per_batch=-256"],
         "collector.frames_per_batch=-256 is invalid: a positive integer",
     ),
-    (["env.num_envs=3"], "a multiple of env.num_envs x collector.workers (3 x 1)"),
+    (
+        ["collector.envs=3"],
+        "collector.frames_per_batch=256 is invalid: a multiple of collector.envs (3)",
+    ),
+    (
+        ["collector.envs=4", "collector.workers=3"],
+        "collector.workers=3 is invalid: a divisor of collector.envs (4)",
+    ),
+    (["env.num_envs=3"], "env.num_envs=3 is invalid: collector.envs / collector.workers (2 / 1)"),
+    (
+        ["compile.step=true", "compile.loss=true"],
+        "compile.loss=True is invalid: false with compile.step=true",
+    ),
+    (["compile.advantage=1"], "compile.advantage=1 is invalid: true or false"),
     (["collector.total_frames=100"], "at least collector.frames_per_batch (256)"),
     (
         ["env.name=Walker2d-v99"],
@@ -88,3 +101,21 @@ def test_bad_config_leaves_an_existing_run_untouched(tmp_path):
     assert proc.returncode == 2 and "optim.lr=-1" in proc.stderr
     after = {p.name: p.read_bytes() for p in run_dir.iterdir() if p.is_file()}
     assert after == before
+
+
+def test_compiling_without_a_cpp_compiler_is_refused_naming_the_keys(monkeypatch):
+    from hydra import compose, initialize_config_dir
+
+    from recipes import config_checks
+    from tests.recipe_helpers import ROOT
+
+    monkeypatch.setattr(config_checks, "cpp_compiler", lambda: None)
+    with initialize_config_dir(str(ROOT / "configs"), version_base="1.3"):
+        cfg = compose("config", overrides=["experiment=standard", "device=cpu"])
+    with pytest.raises(config_checks.ConfigError) as err:
+        config_checks.validate(cfg)
+    assert str(err.value) == (
+        "config error: compile.step=True is invalid: needs a C++ compiler for torch.compile on "
+        "the CPU (none found: install g++ or set CXX), or pass compile.step=false "
+        "compile.advantage=false"
+    )

@@ -8,7 +8,13 @@ import pytest
 import torch
 import yaml
 
-from tests.recipe_helpers import ROOT, read_csv, recipe_module, run_recipe  # noqa: F401
+from tests.recipe_helpers import (  # noqa: F401
+    ROOT,
+    TIME_COLUMNS,
+    read_csv,
+    recipe_module,
+    run_recipe,
+)
 
 
 @pytest.mark.parametrize("loss", ["clip_ppo", "klpen_ppo", "a2c", "reinforce"])
@@ -25,16 +31,13 @@ def test_smoke_run_writes_all_outputs(tmp_path, loss):
         "posterior_uncertainty",
         "explore_fraction",
         "ratio_median",
-        "fps",
-        "wall_time",
-        "time_collect",
-        "time_update",
-        "time_sync",
+        *sorted(TIME_COLUMNS),
     ):
         assert column in metrics[0], column
     for row in metrics:  # the phases add up to (at most) the iteration's wall time
         phases = sum(float(row[c]) for c in ("time_collect", "time_update", "time_sync"))
         assert 0 < phases <= 256 / float(row["fps"]) * 1.001
+        assert 0 < float(row["time_advantage"]) < float(row["time_update"])  # GAE, in update
     loss_columns = [c for c in metrics[0] if c.startswith("loss_")]
     assert loss_columns
     for row in metrics:
@@ -118,7 +121,8 @@ def test_pendulum_with_learned_std_and_tanh_normal(tmp_path):
 
 
 def test_same_seed_gives_identical_csvs(tmp_path):
-    time_columns = {"fps", "wall_time", "time_collect", "time_update", "time_sync"}
+    from tests.recipe_helpers import TIME_COLUMNS as time_columns
+
     tables = []
     for name in ("a", "b"):
         run_recipe(tmp_path / name)
@@ -211,15 +215,54 @@ def test_smoke_run_on_cuda_with_cpu_collection(tmp_path, workers):
         assert float(row["explore_fraction"]) == pytest.approx(float(row["posterior_uncertainty"]))
 
 
-def test_compiled_loss_trains_like_the_eager_one(tmp_path):
-    run_recipe(tmp_path / "eager", "collector.total_frames=512")
-    run_recipe(tmp_path / "compiled", "collector.total_frames=512", "compile.loss=true")
+@pytest.mark.parametrize(
+    "keys, compiled",
+    [
+        ((), set()),
+        (("compile.step=true",), {"step"}),
+        (("compile.advantage=true", "compile.loss=true"), {"advantage", "loss"}),
+    ],
+)
+def test_each_compile_key_compiles_its_part_and_nothing_else(
+    recipe_module,  # noqa: F811
+    tmp_path,
+    monkeypatch,
+    keys,
+    compiled,
+):
+    from tests.recipe_helpers import run_in_process
+
+    seen = set()
+
+    def spy(target, **kwargs):  # records what the recipe hands torch.compile; runs it eagerly
+        name = getattr(target, "__name__", type(target).__name__)
+        seen.add({"update": "step", "GAE": "advantage", "ClipPPOLoss": "loss"}.get(name, name))
+        return target
+
+    monkeypatch.setattr(torch, "compile", spy)
+    code, stderr = run_in_process(recipe_module, tmp_path, "collector.total_frames=512", *keys)
+    assert code in (0, None), stderr[-2000:]
+    assert seen == compiled
+
+
+@pytest.mark.parametrize(
+    "compiled_keys",
+    [("compile.loss=true",), ("compile.step=true", "compile.advantage=true")],
+    ids=["loss", "update+advantage"],
+)
+def test_compiled_update_trains_like_the_eager_one(tmp_path, compiled_keys):
+    # annealed: the compiled update reads Adam's tensor learning rate, set in place
+    common = ("collector.total_frames=512", "optim.anneal_lr=true")
+    run_recipe(tmp_path / "eager", *common)
+    run_recipe(tmp_path / "compiled", *common, *compiled_keys)
     eager = read_csv(tmp_path / "eager" / "metrics.csv")
     compiled = read_csv(tmp_path / "compiled" / "metrics.csv")
     assert len(eager) == len(compiled) == 2
     for a, b in zip(eager, compiled):  # same batches (the first one bit for bit), other rounding
         assert float(a["loss_objective"]) == pytest.approx(float(b["loss_objective"]), abs=1e-3)
         assert float(a["loss_critic"]) == pytest.approx(float(b["loss_critic"]), rel=1e-3)
+        assert float(a["lr"]) == pytest.approx(float(b["lr"]), rel=1e-6)
+    assert float(eager[1]["lr"]) == pytest.approx(3e-4 * (1 - 256 / 512))
     assert eager[0]["train_return"] == compiled[0]["train_return"]
 
 
@@ -233,12 +276,14 @@ def test_standard_experiment_composes_and_trains_on_each_task(recipe_module, tmp
         cfg = compose("config", overrides=["experiment=standard", f"env={task}"])
     assert (cfg.optim.epochs, cfg.optim.minibatch_size, cfg.env.max_episode_steps) == (10, 64, 1000)
     assert cfg.policy.std == "learned" and cfg.optim.anneal_lr and cfg.eval.episodes == 20
-    assert cfg.collector.frames_per_batch % (cfg.env.num_envs * cfg.collector.workers) == 0
+    assert cfg.env.num_envs * cfg.collector.workers == cfg.collector.envs == 8
+    assert cfg.compile.step and cfg.compile.advantage and not cfg.compile.loss
     code, stderr = run_in_process(
-        recipe_module, tmp_path, f"env={task}", "env.num_envs=2",
+        recipe_module, tmp_path, f"env={task}", "collector.envs=2",
         "collector.workers=1", "collector.frames_per_batch=128", "collector.total_frames=256",
         "optim.epochs=1", "eval.episodes=1", "eval.max_steps=16", "eval.interval=256",
         "checkpoint.interval=256", "policy.hidden=[16]", "critic.hidden=[16]",
+        "compile.step=false", "compile.advantage=false",  # compiled: test_compiled_update_...
         experiment="standard",
     )  # fmt: skip
     assert code in (0, None), stderr[-2000:]

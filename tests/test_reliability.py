@@ -14,6 +14,7 @@ from torchrl.envs import Transform
 
 from tests.recipe_helpers import (  # noqa: F401
     ROOT,
+    TIME_COLUMNS,
     process_tree,
     read_csv,
     recipe_command,
@@ -23,7 +24,6 @@ from tests.recipe_helpers import (  # noqa: F401
 )
 
 LONG = ("collector.total_frames=4096", "checkpoint.interval=256", "eval.interval=1024")
-TIME_COLUMNS = {"fps", "wall_time", "time_collect", "time_update", "time_sync"}
 
 
 def _wait_for_a_random_moment(proc, metrics, rng) -> None:

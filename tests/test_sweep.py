@@ -66,7 +66,8 @@ def test_paper_sweep_config_composes_the_papers_grid():
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "seed: range(10)" in proc.stdout
     assert "ue.uncertainty: 0.8,0.9,0.96,0.98,0.99,1.0" in proc.stdout
-    assert "joblib" in proc.stdout and "n_jobs: 2" in proc.stdout
+    # one run per available core (tests/test_cores.py resolves it)
+    assert "joblib" in proc.stdout and "n_jobs: ${cores:}" in proc.stdout
     assert "dir: results/walker2d-paper/runs" in proc.stdout
 
 
@@ -104,6 +105,7 @@ def test_standard_sweep_keeps_the_standard_algorithm():
         sweep_cfg = compose("config", overrides=["experiment=standard_sweep", "env=ant"])
     # the same 8 envs per 2,048-frame batch and the same update; one core per run
     assert standard.env.num_envs * standard.collector.workers == sweep_cfg.env.num_envs == 8
+    assert standard.collector.envs == sweep_cfg.collector.envs == 8
     assert sweep_cfg.collector.workers == 1 and sweep_cfg.resume == "auto"
     for key in ("optim", "policy", "advantage", "loss", "critic"):
         assert sweep_cfg[key] == standard[key], key
@@ -116,7 +118,7 @@ def test_standard_sweep_writes_one_folder_per_task(tmp_path):
     proc = subprocess.run(
         [sys.executable, str(RECIPE), "-m", "experiment=standard_sweep",
          f"hydra.sweep.dir={tmp_path}", "hydra.launcher.n_jobs=2", "seed=0", "env=hopper,ant",
-         "ue.uncertainty=0.96", "env.num_envs=2", "collector.frames_per_batch=128",
+         "ue.uncertainty=0.96", "collector.envs=2", "collector.frames_per_batch=128",
          "collector.total_frames=256", "optim.epochs=1", "eval.episodes=1", "eval.max_steps=16",
          "eval.interval=256", "checkpoint.interval=256", "policy.hidden=[16]",
          "critic.hidden=[16]", "compile.loss=false", "compile.policy=false"],

@@ -16,4 +16,7 @@ policy:
 eval:
   episodes: 100
   max_steps: 2048
+compile:   # the whole gradient step and GAE (docs/performance.md: 1.25x eager in steady state)
+  step: true
+  advantage: true
 # clip epsilon 0.2 is the clip_ppo default (configs/loss/clip_ppo.yaml)

@@ -10,9 +10,15 @@ defaults:
 resume: auto
 collector:
   workers: 1          # one core per run: the launcher runs one run per core
+  envs: 16            # stepped by that one worker
 threads:
   collect: 1
   train: 1
+compile:              # the study's training code for every seed: eager, whatever experiment=paper's
+  step: false         # own default is
+  advantage: false
+  policy: false
+  loss: false
 eval:
   interval: 1_000_000   # the paper reports the final test return only
   final_horizons: [1000]   # also the standard 1,000-step horizon, to compare with published PPO
@@ -26,4 +32,4 @@ hydra:
       seed: range(10)   # outermost: a partial sweep covers every U evenly
       ue.uncertainty: 0.8,0.9,0.96,0.98,0.99,1.0
   launcher:
-    n_jobs: 2
+    n_jobs: ${cores:}   # one run per available core

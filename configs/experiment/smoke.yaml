@@ -1,9 +1,9 @@
 # @package _global_
 # A run of a few seconds for tests and CI: the whole loop, tiny sizes.
 env:
-  num_envs: 2
   max_episode_steps: 64
 collector:
+  envs: 2
   frames_per_batch: 256
   total_frames: 1024
   workers: 1

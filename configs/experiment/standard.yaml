@@ -8,14 +8,14 @@
 # 1,000 steps every 100k frames and at the end.
 env:
   max_episode_steps: 1000
-  # 2 workers x 4 envs = 8 envs share the 2,048 frames: 256-step segments per env and batch. The
-  # references step 1 env for 2,048 steps (whole episodes inside a batch, GAE bootstrapped less
-  # often); more envs per batch cut trajectories shorter but amortise TorchRL's per-step cost.
-  num_envs: 4
 collector:
   frames_per_batch: 2048
   total_frames: 1_000_000
-  workers: 2
+  # 8 envs share the 2,048 frames (2 workers x 4 on a 2-core machine): 256-step segments per env
+  # and batch. The references step 1 env for 2,048 steps (whole episodes inside a batch, GAE
+  # bootstrapped less often); more envs per batch cut trajectories shorter but amortise
+  # TorchRL's per-step cost.
+  envs: 8
 optim:
   lr: 3.0e-4
   anneal_lr: true
@@ -39,3 +39,6 @@ eval:
   episodes: 20
   max_steps: 1000
   interval: 100_000
+compile:   # the whole gradient step and GAE (docs/performance.md: 1.5x eager in steady state)
+  step: true
+  advantage: true

@@ -12,14 +12,15 @@ defaults:
 resume: auto
 collector:
   workers: 1          # one core per run: the launcher runs one run per core
-env:
-  num_envs: 8         # the one worker steps the 8 envs that standard spreads over 2
+  envs: 8             # the one worker steps the 8 envs of experiment=standard
 threads:
   collect: 1
   train: 1
-compile:              # measured on Hopper, 2 runs side by side: 1,572 frames/s compiled, 1,124 eager
-  loss: true          # update 0.67 s per batch against 1.07 s
-  policy: true        # collection 0.64 s per batch against 0.78 s
+compile:              # the study's training code, the same for seeds 0-9: the loss module and the
+  loss: true          # policy compiled (Hopper, 2 runs side by side: 1,572 frames/s against 1,124
+  policy: true        # eager), not experiment=standard's own default (docs/performance.md)
+  step: false
+  advantage: false
 
 hydra:
   sweep:
@@ -31,4 +32,4 @@ hydra:
       env: hopper,walker2d,halfcheetah,ant,humanoid
       ue.uncertainty: 1.0,0.99,0.96
   launcher:
-    n_jobs: 2
+    n_jobs: ${cores:}   # one run per available core
