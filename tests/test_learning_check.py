@@ -1,0 +1,47 @@
+"""benchmarks/learning.py judges new U = 1 runs against a committed study's, on synthetic runs."""
+
+from __future__ import annotations
+
+from benchmarks.learning import report
+from recipes.analysis.stats import bootstrap_ci
+from tests.test_study_report import write_run
+
+COMMITTED = [3000.0, 3200.0, 3400.0, 3600.0, 3800.0]
+
+
+def rows(text: str) -> dict[str, list[str]]:
+    return {
+        cells[0]: cells
+        for line in text.splitlines()
+        if line.startswith("| ") and (cells := [c.strip() for c in line.split("|")[1:-1]])
+    }
+
+
+def test_report_tells_unchanged_from_moved_and_incomplete(tmp_path):
+    reference, out = tmp_path / "study" / "runs", tmp_path / "check"
+    for task in ("walker2d", "hopper", "ant"):
+        for seed, final in enumerate(COMMITTED):
+            write_run(reference, task, 1.0, seed, final)
+        write_run(reference, task, 0.96, 0, 99_999.0)  # another U: ignored
+    for seed, final in enumerate([3300.0, 3500.0, 3400.0]):
+        write_run(out / "runs", "walker2d", 1.0, seed, final)
+    for seed, final in enumerate([100.0, 120.0, 110.0]):
+        write_run(out / "runs", "hopper", 1.0, seed, final)
+    write_run(out / "runs", "ant", 1.0, 0, 3400.0, iterations=4)  # unfinished
+
+    table = rows(report(out, reference, ["walker2d", "hopper", "ant"]))
+
+    walker = table["walker2d"]
+    low, high = bootstrap_ci(COMMITTED)  # of the U = 1 runs only: U = 0.96's 99,999 left out
+    assert walker[1] == f"5, 3,400 [{low:,.0f}, {high:,.0f}]" and 3000 < low < 3400 < high < 3800
+    assert walker[2] == "3: 3,300, 3,500, 3,400" and walker[3] == "3,400"
+    assert walker[4] == "yes" and walker[-1] == "unchanged"
+    hopper = table["hopper"]
+    assert hopper[4] == "no" and hopper[5].startswith("-3,290 [")
+    assert hopper[-1] == "IQM outside the committed CI; difference excludes 0"
+    assert table["ant"][-1] == "incomplete"
+    # the per-run table lists the complete new runs only
+    assert [k for k in table if " seed " in k] == [
+        "hopper seed 0", "hopper seed 1", "hopper seed 2",
+        "walker2d seed 0", "walker2d seed 1", "walker2d seed 2",
+    ]  # fmt: skip
