@@ -11,8 +11,10 @@ import numbers
 import os
 import shutil
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
+from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, ListConfig
 
 from recipes.factories import ACTIVATIONS, LOSSES, resolve_device
@@ -104,6 +106,23 @@ def cpp_compiler() -> str | None:
     c++ on the PATH), or None."""
     candidates = [os.environ["CXX"]] if os.environ.get("CXX") else ["g++", "clang++", "c++"]
     return next((path for name in candidates if (path := shutil.which(name))), None)
+
+
+def config_store_clashes(configs: str | Path) -> list[str]:
+    """The recipe's config options (``configs/<group>/<name>.yaml``) that Hydra's ConfigStore
+    also holds: importing TorchRL's trainer configs (``torchrl_ue.trainers`` does) stores
+    ``logger/csv``, ``loss/a2c`` and others, and Hydra would merge those schemas into the
+    recipe's options of the same names."""
+    store, clashes = ConfigStore.instance(), []
+    for group in sorted(p for p in Path(configs).iterdir() if p.is_dir()):
+        try:
+            stored = set(store.list(group.name))
+        except OSError:  # the store has no such group
+            continue
+        clashes += [
+            f"{group.name}/{f.stem}" for f in sorted(group.glob("*.yaml")) if f.name in stored
+        ]
+    return clashes
 
 
 def known_env_ids() -> set[str]:

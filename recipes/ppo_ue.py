@@ -40,7 +40,7 @@ from torchrl.objectives.value import GAE
 from torchrl.record.loggers import get_logger
 from tqdm import tqdm
 
-from recipes.config_checks import ConfigError, validate
+from recipes.config_checks import ConfigError, config_store_clashes, validate
 from recipes.evaluation import Evaluator
 from recipes.factories import (
     make_collector,
@@ -101,8 +101,25 @@ def fail(message, run_dir: Path, status: int = 2) -> None:
     raise RunFailed(status, str(message))
 
 
+def main() -> None:
+    """The recipe's entry point: refuses, in one line, a process whose Hydra ConfigStore holds
+    options of the recipe's own config groups, then composes the config and runs."""
+    clashes = config_store_clashes(CONFIGS)
+    if clashes:
+        print(
+            f"config error: Hydra's ConfigStore in this process holds {', '.join(clashes)} "
+            "(registered by TorchRL's trainer configs, e.g. on importing torchrl_ue.trainers), "
+            "which Hydra would merge into the recipe's groups of those names: run "
+            "recipes/ppo_ue.py in a process that does not import them.",
+            file=sys.stderr,
+        )
+        raise SystemExit(2)
+    run()
+
+
 @hydra.main(config_path=CONFIGS, config_name="config", version_base="1.3")
-def main(cfg: DictConfig) -> None:
+def run(cfg: DictConfig) -> None:
+    """One run, or one run of a sweep (Hydra composes ``cfg``)."""
     run_dir = Path(HydraConfig.get().runtime.output_dir)
     if HydraConfig.get().mode != RunMode.MULTIRUN:
         train(cfg, run_dir)

@@ -27,6 +27,7 @@ from torchrl.record.loggers import CSVLogger
 from recipes.factories import make_actor_for as build_actor
 from recipes.factories import make_critic_for as build_critic
 from recipes.factories import make_env
+from tests.recipe_helpers import recipe_command
 from tests.test_collection import expected_tau
 from torchrl_ue import ThresholdScheduler, UncertaintyGate
 
@@ -231,3 +232,24 @@ def test_the_hydra_entry_point_trains_through_ppo_trainer(tmp_path):
     pu = logged(out, "ue_posterior_uncertainty")
     assert len(pu) == 4 and logged(out, "ue_tau")[2] > 0.0
     assert (out / "trainer.pt").exists()
+
+
+IMPORTED_FIRST = """
+import runpy, sys
+import torchrl_ue.trainers
+sys.argv = sys.argv[1:]
+runpy.run_path("recipes/ppo_ue.py", run_name="recipe")["main"]()
+"""
+
+
+def test_the_recipe_refuses_a_process_holding_torchrls_trainer_configs(tmp_path):
+    run_dir = tmp_path / "run"
+    cmd = [sys.executable, "-c", IMPORTED_FIRST, *recipe_command(run_dir)[1:]]
+    done = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 2, done.stderr[-2000:]
+    assert len(done.stderr.strip().splitlines()) == 1
+    assert done.stderr.startswith("config error: Hydra's ConfigStore in this process holds ")
+    for option in ("logger/csv", "logger/tensorboard", "logger/wandb", "loss/a2c"):
+        assert option in done.stderr
+    assert "run recipes/ppo_ue.py in a process that does not import them" in done.stderr
+    assert not run_dir.exists()
