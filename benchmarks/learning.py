@@ -32,8 +32,9 @@ ROOT = Path(__file__).resolve().parents[1]
 HORIZON = 1000
 
 
-def run_missing(out: Path, tasks: list[str], seeds: list[int]) -> None:
-    """Each run of the check not yet complete, one after another, resumable."""
+def run_missing(out: Path, tasks: list[str], seeds: list[int], extra: list[str]) -> None:
+    """Each run of the check not yet complete, one after another, resumable; ``extra``: more
+    overrides for every run."""
     for task in tasks:
         for seed in seeds:
             run_dir = out / "runs" / task / f"u1.0_seed{seed}"
@@ -43,6 +44,7 @@ def run_missing(out: Path, tasks: list[str], seeds: list[int]) -> None:
             cmd = [
                 sys.executable, "recipes/ppo_ue.py", "experiment=standard", f"env={task}",
                 "ue.uncertainty=1.0", f"seed={seed}", "resume=auto", f"hydra.run.dir={run_dir}",
+                *extra,
             ]  # fmt: skip
             print(" ".join(cmd[1:]), file=sys.stderr, flush=True)
             subprocess.run(cmd, cwd=ROOT, check=True)
@@ -116,6 +118,11 @@ def report(out: Path, reference: Path, tasks: list[str]) -> str:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--run", action="store_true", help="first run the missing runs")
+    parser.add_argument(
+        "--overrides", nargs="*", default=[],
+        help="more recipe overrides for the runs, e.g. eval.interval=1000000 (the final test "
+        "alone: what the check compares)",
+    )  # fmt: skip
     parser.add_argument("--tasks", nargs="+", default=["walker2d", "hopper"])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--out", type=Path, default=ROOT / "results" / "defaults-check")
@@ -123,7 +130,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     out, reference = args.out.resolve(), args.reference.resolve()
     if args.run:
-        run_missing(out, args.tasks, args.seeds)
+        run_missing(out, args.tasks, args.seeds, args.overrides)
     text = report(out, reference, args.tasks)
     out.mkdir(parents=True, exist_ok=True)
     (out / "REPORT.md").write_text(text)
