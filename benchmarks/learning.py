@@ -23,8 +23,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
-
 from recipes.analysis.stats import bootstrap_ci, difference_ci, iqm
 from recipes.analysis.sweep_runs import Run, discover, final_test, fmt, per_run_table
 
@@ -35,11 +33,11 @@ HORIZON = 1000
 def run_missing(out: Path, tasks: list[str], seeds: list[int], extra: list[str]) -> None:
     """Each run of the check not yet complete, one after another, resumable; ``extra``: more
     overrides for every run."""
+    complete = {r.path for r in discover(out / "runs") if r.status == "complete"}
     for task in tasks:
         for seed in seeds:
             run_dir = out / "runs" / task / f"u1.0_seed{seed}"
-            done = [r for r in discover(out / "runs") if r.path == run_dir]
-            if done and done[0].status == "complete":
+            if run_dir in complete:
                 continue
             cmd = [
                 sys.executable, "recipes/ppo_ue.py", "experiment=standard", f"env={task}",
@@ -85,15 +83,12 @@ def report(out: Path, reference: Path, tasks: list[str]) -> str:
         low, high = bootstrap_ci(ref)
         est, dlow, dhigh = difference_ci(new, ref)
         inside = low <= iqm(new) <= high
-        holds_zero = dlow <= 0 <= dhigh if not np.isnan(dlow) else False
-        verdict = (
-            "unchanged"
-            if inside and holds_zero
-            else "; ".join(
-                [*(["IQM outside the committed CI"] if not inside else []),
-                 *(["difference excludes 0"] if not holds_zero else [])]
-            )
-        )  # fmt: skip
+        holds_zero = dlow <= 0 <= dhigh
+        failed = [
+            *(["IQM outside the committed CI"] if not inside else []),
+            *(["difference excludes 0"] if not holds_zero else []),
+        ]
+        verdict = "; ".join(failed) or "unchanged"
         lines.append(
             f"| {task} | {len(ref)}, {fmt(iqm(ref))} [{fmt(low)}, {fmt(high)}] "
             f"| {len(new)}: {', '.join(fmt(x) for x in new)} | {fmt(iqm(new))} "
