@@ -13,7 +13,8 @@ then judges each task's final test returns (horizon 1000) against the committed 
 - the IQM difference, new minus committed, has a 95 % interval (each group resampled on its
   own) that holds 0.
 
-Both hold: *unchanged*; otherwise the report says which fails. Writes ``--out/REPORT.md``.
+Both hold: *unchanged*; otherwise the report says which fails; a task with fewer than 3
+complete runs on either side is *incomplete* (no interval). Writes ``--out/REPORT.md``.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from recipes.analysis.stats import bootstrap_ci, difference_ci, iqm
+from recipes.analysis.stats import MIN_RUNS, bootstrap_ci, difference_ci, iqm
 from recipes.analysis.sweep_runs import Run, discover, final_test, fmt, per_run_table
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -77,7 +78,7 @@ def report(out: Path, reference: Path, tasks: list[str]) -> str:
     ]
     for task in tasks:
         ref, new = finals(ref_runs, task), finals(new_runs, task)
-        if not ref or not new:
+        if min(len(ref), len(new)) < MIN_RUNS:  # no interval to judge by
             lines.append(f"| {task} | {len(ref)} runs | {len(new)} runs | — | — | — | incomplete |")
             continue
         low, high = bootstrap_ci(ref)

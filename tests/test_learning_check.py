@@ -28,8 +28,13 @@ def test_report_tells_unchanged_from_moved_and_incomplete(tmp_path):
     for seed, final in enumerate([100.0, 120.0, 110.0]):
         write_run(out / "runs", "hopper", 1.0, seed, final)
     write_run(out / "runs", "ant", 1.0, 0, 3400.0, iterations=4)  # unfinished
+    for seed in (0, 1):  # two complete runs: too few for an interval
+        write_run(out / "runs", "humanoid", 1.0, seed, 3400.0)
+        write_run(reference, "humanoid", 1.0, seed, 3400.0 + seed)
+    for seed in (2, 3, 4):
+        write_run(reference, "humanoid", 1.0, seed, 3400.0 + seed)
 
-    table = rows(report(out, reference, ["walker2d", "hopper", "ant"]))
+    table = rows(report(out, reference, ["walker2d", "hopper", "ant", "humanoid"]))
 
     walker = table["walker2d"]
     low, high = bootstrap_ci(COMMITTED)  # of the U = 1 runs only: U = 0.96's 99,999 left out
@@ -40,8 +45,9 @@ def test_report_tells_unchanged_from_moved_and_incomplete(tmp_path):
     assert hopper[4] == "no" and hopper[5].startswith("-3,290 [")
     assert hopper[-1] == "IQM outside the committed CI; difference excludes 0"
     assert table["ant"][-1] == "incomplete"
+    assert table["humanoid"][1:3] == ["5 runs", "2 runs"] and table["humanoid"][-1] == "incomplete"
     # the per-run table lists the complete new runs only
     assert [k for k in table if " seed " in k] == [
-        "hopper seed 0", "hopper seed 1", "hopper seed 2",
+        "hopper seed 0", "hopper seed 1", "hopper seed 2", "humanoid seed 0", "humanoid seed 1",
         "walker2d seed 0", "walker2d seed 1", "walker2d seed 2",
     ]  # fmt: skip
