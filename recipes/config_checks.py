@@ -20,6 +20,7 @@ from omegaconf import DictConfig, ListConfig
 from recipes.factories import ACTIVATIONS, LOSSES, resolve_device
 from recipes.vector_env import non_box_spaces
 
+COMPILE_KEYS = ("step", "advantage", "policy", "loss")  # the compile.* switches
 COMPILE_MODES = ("default", "reduce-overhead", "max-autotune", "max-autotune-no-cudagraphs")
 LOGGER_PACKAGES = {"csv": None, "tensorboard": "tensorboard", "wandb": "wandb", "mlflow": "mlflow"}
 
@@ -151,7 +152,7 @@ def validate(cfg: DictConfig) -> None:
     _positive_int(cfg, "threads.collect")
     _positive_int(cfg, "threads.train")
     _device(cfg, "device")
-    for part in ("step", "advantage", "policy", "loss"):
+    for part in COMPILE_KEYS:
         _boolean(cfg, f"compile.{part}")
     if _get(cfg, "compile.step") and _get(cfg, "compile.loss"):
         raise ConfigError(
@@ -169,7 +170,7 @@ def validate(cfg: DictConfig) -> None:
     on_cpu = resolve_device(_get(cfg, "device")).type == "cpu"
     compiled = [
         part
-        for part in ("step", "advantage", "policy", "loss")
+        for part in COMPILE_KEYS
         if _get(cfg, f"compile.{part}") and (on_cpu or part == "policy")
     ]
     if compiled and not cpp_compiler():
