@@ -1,0 +1,66 @@
+env:
+  name: Walker2d-v5
+  num_envs: 16
+  max_episode_steps: 512
+  normalize_obs: true
+loss:
+  name: clip_ppo
+  clip_epsilon: 0.2
+  critic_coeff: 0.5
+  entropy_coeff: 0.0
+  normalize_advantage: true
+logger:
+  backend: csv
+  project: torchrl_ue
+seed: 9
+resume: auto
+device: auto
+threads:
+  collect: 1
+  train: 1
+compile:
+  loss: false
+  policy: false
+  mode: null
+collector:
+  frames_per_batch: 2048
+  total_frames: 1000000
+  workers: 1
+ue:
+  uncertainty: 0.98
+  eps: 1.0e-08
+policy:
+  hidden:
+  - 64
+  - 64
+  activation: tanh
+  head_gain: 1.0
+  distribution: normal
+  std: scheduled
+  log_std_init: -0.1
+  log_std_end: -1.6
+  annealing_frames: 1000000
+critic:
+  hidden:
+  - 64
+  - 64
+  activation: tanh
+optim:
+  lr: 0.0003
+  anneal_lr: false
+  adam_eps: 1.0e-05
+  epochs: 80
+  minibatch_size: 2048
+  max_grad_norm: 0.5
+advantage:
+  gamma: 0.99
+  lmbda: 0.95
+eval:
+  episodes: 100
+  max_steps: 2048
+  interval: 1000000
+  final_horizons:
+  - 1000
+  workers: 1
+checkpoint:
+  interval: 100000
