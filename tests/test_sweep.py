@@ -68,7 +68,7 @@ def test_paper_sweep_config_composes_the_papers_grid():
     assert "ue.uncertainty: 0.8,0.9,0.96,0.98,0.99,1.0" in proc.stdout
     # one run per available core (tests/test_cores.py resolves it)
     assert "joblib" in proc.stdout and "n_jobs: ${cores:}" in proc.stdout
-    assert "dir: results/walker2d-paper/runs" in proc.stdout
+    assert "dir: results/walker2d-paper/runs-stock" in proc.stdout
 
 
 def test_a_run_is_complete_by_its_csvs_only_with_every_final_horizon(tmp_path):

@@ -25,7 +25,7 @@ eval:
 
 hydra:
   sweep:
-    dir: results/walker2d-paper/runs
+    dir: results/walker2d-paper/runs-stock   # the current code's sweep (runs/: the earlier code's)
     subdir: u${ue.uncertainty}_seed${seed}
   sweeper:
     params:

@@ -1,6 +1,7 @@
 """The report command: one entry point for both kinds of sweep.
 
-    python recipes/analysis/report.py results/walker2d-paper/runs --out results/walker2d-paper --seeds 10
+    python recipes/analysis/report.py results/walker2d-paper/runs-stock --out results/walker2d-paper \\
+        --seeds 10 --reference results/walker2d-paper/runs
     python recipes/analysis/report.py results/mujoco-v5/runs --out results/mujoco-v5 \\
         --random results/mujoco-v5/random.csv --seeds 10
 

@@ -2,7 +2,7 @@
 
 Written by ``recipes/analysis/report.py`` for a sweep laid out as ``SWEEP_DIR/<run>/``:
 
-    python recipes/analysis/report.py results/walker2d-paper/runs --out results/walker2d-paper
+    python recipes/analysis/report.py results/walker2d-paper/runs-stock --out results/walker2d-paper --seeds 10
 
 Reads every run directory under SWEEP_DIR (``config.yaml``, ``metrics.csv``, ``test.csv``),
 flags missing, unfinished and failed runs (never silently dropping them) and writes, as PNG
