@@ -4,6 +4,7 @@ standard PPO settings and the paper's, in one command.
     python benchmarks/throughput.py                                   # both settings, 3 rounds
     python benchmarks/throughput.py --settings standard --frames 81920 --repeats 3
     python benchmarks/throughput.py --whole-frames 1000000            # also one whole run each
+    python benchmarks/throughput.py --repeats 0 --whole-frames 1000000   # the whole runs alone
     python benchmarks/throughput.py --frames 4096 --repeats 1 --markdown /tmp/perf.md
 
 For each setting (``experiment=standard``: 2,048 frames per update, 10 epochs of 64-sample
@@ -292,8 +293,26 @@ def report(setting: str, runs: dict[str, list[Run]], default: str, whole: dict[s
     """The markdown tables of one setting."""
     experiment, horizon, _ = SETTINGS[setting]
     steady = {name: [r.steady for r in rs] for name, rs in runs.items()}
+    lines = [f"### `experiment={experiment}` (Walker2d-v5, training horizon {horizon})"]
+    if any(runs.values()):
+        lines += rounds_tables(setting, runs, steady, default)
+    if whole:
+        best = min((n for n in whole if n.startswith("SB3")), key=lambda n: whole[n].elapsed,
+                   default=None)  # fmt: skip
+        lines += [
+            "",
+            "| whole run, launch to exit | frames | wall time (min) | ratio to the better SB3 |",
+            "|---|---:|---:|---:|",
+        ]
+        for name, run in whole.items():
+            rel = f"{run.elapsed / whole[best].elapsed:.2f}" if best else "–"
+            lines.append(f"| {name} | {WHOLE_FRAMES[0]:,} | {run.elapsed / 60:.1f} | {rel} |")
+    return lines
+
+
+def rounds_tables(setting: str, runs: dict[str, list[Run]], steady, default: str) -> list[str]:
+    """The rounds' tables of one setting: per contender, the steady ratios, the phases."""
     lines = [
-        f"### `experiment={experiment}` (Walker2d-v5, training horizon {horizon})",
         "",
         "| contender | steady frames/s (median) | min | max | whole-loop frames/s "
         "| start-up (s) | warm-up (s) | peak RSS (MiB) | steal (max, %) |",
@@ -333,17 +352,6 @@ def report(setting: str, runs: dict[str, list[Run]], default: str, whole: dict[s
                 f"| {name} | {ph['collect']:.3f} | {ph['advantage']:.3f} "
                 f"| {ph['update'] - ph['advantage']:.3f} | {ph['sync']:.3f} |"
             )
-    if whole:
-        best = min((n for n in whole if n.startswith("SB3")), key=lambda n: whole[n].elapsed,
-                   default=None)  # fmt: skip
-        lines += [
-            "",
-            "| whole run, launch to exit | frames | wall time (min) | ratio to the better SB3 |",
-            "|---|---:|---:|---:|",
-        ]
-        for name, run in whole.items():
-            rel = f"{run.elapsed / whole[best].elapsed:.2f}" if best else "–"
-            lines.append(f"| {name} | {WHOLE_FRAMES[0]:,} | {run.elapsed / 60:.1f} | {rel} |")
     return lines
 
 
@@ -405,7 +413,7 @@ def main(argv: list[str] | None = None) -> None:
         "--settings", nargs="+", choices=sorted(SETTINGS), default=["standard", "paper"]
     )
     parser.add_argument("--frames", type=int, default=81_920, help="frames per run of the rounds")
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--repeats", type=int, default=3, help="rounds (0: whole runs only)")
     parser.add_argument("--warmup", type=int, default=10, help="iterations before the steady state")
     parser.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS))
     parser.add_argument("--sb3-envs", type=int, nargs="+", default=[1, 8])
@@ -414,6 +422,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--device", default=None, help="also the default with device=DEVICE")
     parser.add_argument("--markdown", type=Path, default=None, help="also write the report here")
     args = parser.parse_args(argv)
+    if args.repeats < 0 or (args.repeats == 0 and not args.whole_frames):
+        parser.error("--repeats must be >= 1, or 0 with --whole-frames N (the whole runs alone)")
     has_sb3 = importlib.util.find_spec("stable_baselines3") is not None
     WHOLE_FRAMES[0] = args.whole_frames
 

@@ -68,3 +68,34 @@ def test_paired_interval_brackets_the_paired_median_and_collapses_for_one_round(
     assert low < high
     # resampling whole rounds: the same per-round ratios give the same interval
     assert paired_interval([2 * a for a in ours], [2 * b for b in other]) == (low, high)
+
+
+def test_whole_runs_alone_report_the_whole_run_table_and_no_rounds():
+    """``--repeats 0 --whole-frames N``: the report holds the whole-run table only, each row's
+    ratio to the faster SB3 whole run."""
+    from benchmarks import throughput
+
+    names = ["recipe step (default)", "SB3 PPO n_envs=1", "SB3 PPO n_envs=8"]
+    runs = {name: [] for name in names}
+    whole = {
+        name: throughput.Run(steady=1.0, whole=1.0, elapsed=seconds)
+        for name, seconds in zip(names, [600.0, 900.0, 800.0], strict=True)
+    }
+    throughput.WHOLE_FRAMES[0] = 1_000_000
+    lines = throughput.report("standard", runs, "step", whole)
+    assert lines[0] == "### `experiment=standard` (Walker2d-v5, training horizon 1000)"
+    assert not any("steady" in line for line in lines)
+    assert lines[-3:] == [
+        "| recipe step (default) | 1,000,000 | 10.0 | 0.75 |",
+        "| SB3 PPO n_envs=1 | 1,000,000 | 15.0 | 1.12 |",
+        "| SB3 PPO n_envs=8 | 1,000,000 | 13.3 | 1.00 |",
+    ]
+
+
+def test_no_rounds_and_no_whole_runs_is_refused():
+    proc = subprocess.run(
+        [sys.executable, "benchmarks/throughput.py", "--repeats", "0"],
+        cwd=ROOT, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert proc.returncode == 2
+    assert "--repeats must be >= 1, or 0 with --whole-frames N" in proc.stderr

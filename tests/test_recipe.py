@@ -277,13 +277,16 @@ def test_standard_experiment_composes_and_trains_on_each_task(recipe_module, tmp
     assert (cfg.optim.epochs, cfg.optim.minibatch_size, cfg.env.max_episode_steps) == (10, 64, 1000)
     assert cfg.policy.std == "learned" and cfg.optim.anneal_lr and cfg.eval.episodes == 20
     assert cfg.env.num_envs * cfg.collector.workers == cfg.collector.envs == 8
-    assert cfg.compile.step and cfg.compile.advantage and not cfg.compile.loss
+    assert (
+        cfg.compile.step and cfg.compile.advantage and cfg.compile.policy and not cfg.compile.loss
+    )
     code, stderr = run_in_process(
         recipe_module, tmp_path, f"env={task}", "collector.envs=2",
         "collector.workers=1", "collector.frames_per_batch=128", "collector.total_frames=256",
         "optim.epochs=1", "eval.episodes=1", "eval.max_steps=16", "eval.interval=256",
         "checkpoint.interval=256", "policy.hidden=[16]", "critic.hidden=[16]",
         "compile.step=false", "compile.advantage=false",  # compiled: test_compiled_update_...
+        "compile.policy=false",
         experiment="standard",
     )  # fmt: skip
     assert code in (0, None), stderr[-2000:]

@@ -39,6 +39,7 @@ eval:
   episodes: 20
   max_steps: 1000
   interval: 100_000
-compile:   # the whole gradient step and GAE (docs/performance.md: 1.5x eager in steady state)
-  step: true
+compile:   # the whole gradient step, GAE and the collector's policy: the fastest whole 1M-frame run
+  step: true   # (docs/performance.md, "Whole runs")
   advantage: true
+  policy: true

@@ -21,7 +21,7 @@ threads:
 compile:
   step: true
   advantage: true
-  policy: false
+  policy: true
   loss: false
   mode: null
 collector:
@@ -61,7 +61,7 @@ advantage:
 eval:
   episodes: 20
   max_steps: 1000
-  interval: 100000
+  interval: 1000000
   final_horizons: []
   workers: 2
 checkpoint:

@@ -21,7 +21,7 @@ threads:
 compile:
   step: true
   advantage: true
-  policy: false
+  policy: true
   loss: false
   mode: null
 collector:
