@@ -290,28 +290,35 @@ def fmt(value: float, digits: int = 0) -> str:
 
 
 def report(setting: str, runs: dict[str, list[Run]], default: str, whole: dict[str, Run]):
-    """The markdown tables of one setting."""
+    """The markdown tables of one setting: the rounds' (when there were rounds), the whole runs'
+    (when there were whole runs)."""
     experiment, horizon, _ = SETTINGS[setting]
-    steady = {name: [r.steady for r in rs] for name, rs in runs.items()}
     lines = [f"### `experiment={experiment}` (Walker2d-v5, training horizon {horizon})"]
     if any(runs.values()):
-        lines += rounds_tables(setting, runs, steady, default)
+        lines += rounds_tables(setting, runs, default)
     if whole:
-        best = min((n for n in whole if n.startswith("SB3")), key=lambda n: whole[n].elapsed,
-                   default=None)  # fmt: skip
-        lines += [
-            "",
-            "| whole run, launch to exit | frames | wall time (min) | ratio to the better SB3 |",
-            "|---|---:|---:|---:|",
-        ]
-        for name, run in whole.items():
-            rel = f"{run.elapsed / whole[best].elapsed:.2f}" if best else "–"
-            lines.append(f"| {name} | {WHOLE_FRAMES[0]:,} | {run.elapsed / 60:.1f} | {rel} |")
+        lines += whole_run_table(whole)
     return lines
 
 
-def rounds_tables(setting: str, runs: dict[str, list[Run]], steady, default: str) -> list[str]:
+def whole_run_table(whole: dict[str, Run]) -> list[str]:
+    """Each whole run's wall time and its ratio to the faster SB3 whole run."""
+    best = min((n for n in whole if n.startswith("SB3")), key=lambda n: whole[n].elapsed,
+               default=None)  # fmt: skip
+    lines = [
+        "",
+        "| whole run, launch to exit | frames | wall time (min) | ratio to the better SB3 |",
+        "|---|---:|---:|---:|",
+    ]
+    for name, run in whole.items():
+        rel = f"{run.elapsed / whole[best].elapsed:.2f}" if best else "–"
+        lines.append(f"| {name} | {WHOLE_FRAMES[0]:,} | {run.elapsed / 60:.1f} | {rel} |")
+    return lines
+
+
+def rounds_tables(setting: str, runs: dict[str, list[Run]], default: str) -> list[str]:
     """The rounds' tables of one setting: per contender, the steady ratios, the phases."""
+    steady = {name: [r.steady for r in rs] for name, rs in runs.items()}
     lines = [
         "",
         "| contender | steady frames/s (median) | min | max | whole-loop frames/s "

@@ -70,7 +70,7 @@ def test_paired_interval_brackets_the_paired_median_and_collapses_for_one_round(
     assert paired_interval([2 * a for a in ours], [2 * b for b in other]) == (low, high)
 
 
-def test_whole_runs_alone_report_the_whole_run_table_and_no_rounds():
+def test_whole_runs_alone_report_the_whole_run_table_and_no_rounds(monkeypatch):
     """``--repeats 0 --whole-frames N``: the report holds the whole-run table only, each row's
     ratio to the faster SB3 whole run."""
     from benchmarks import throughput
@@ -81,7 +81,7 @@ def test_whole_runs_alone_report_the_whole_run_table_and_no_rounds():
         name: throughput.Run(steady=1.0, whole=1.0, elapsed=seconds)
         for name, seconds in zip(names, [600.0, 900.0, 800.0], strict=True)
     }
-    throughput.WHOLE_FRAMES[0] = 1_000_000
+    monkeypatch.setattr(throughput, "WHOLE_FRAMES", [1_000_000])
     lines = throughput.report("standard", runs, "step", whole)
     assert lines[0] == "### `experiment=standard` (Walker2d-v5, training horizon 1000)"
     assert not any("steady" in line for line in lines)
