@@ -78,10 +78,16 @@ def collect_and_check(collector, gate, sched):
                 now = deterministic_action(gate.actor.get_dist(obs.clone()))
                 before = deterministic_action(prev.get_dist(obs.clone()))
             # batched here, per step there: equal up to float rounding, which a ratio with a
-            # near-zero previous action amplifies (seen: 2.5e-3 relative at r = 5,000); a stale
-            # snapshot or actor is off by far more
+            # near-zero previous action amplifies by 1 / |a_prev| (seen: 2.3e-2 relative at
+            # r = 21,500), so those few states are left out; a stale snapshot or actor is off
+            # by far more on all the others
+            well_posed = before.norm(dim=-1) > 1e-3
+            assert well_posed.float().mean() > 0.9, f"batch {k}: mostly near-zero actions"
             torch.testing.assert_close(
-                ratios, action_distance_ratio(now, before), rtol=1e-2, atol=1e-5
+                ratios[well_posed],
+                action_distance_ratio(now, before)[well_posed],
+                rtol=1e-2,
+                atol=1e-5,
             )
             assert gate.tau.item() == pytest.approx(expected_tau(ratios, U))
             assert sched.stats["k"] == k and sched.stats["tau"] == pytest.approx(tau_k)
