@@ -77,18 +77,14 @@ def collect_and_check(collector, gate, sched):
                 obs = TensorDict({"observation": data["observation"]}, data.batch_size)
                 now = deterministic_action(gate.actor.get_dist(obs.clone()))
                 before = deterministic_action(prev.get_dist(obs.clone()))
-            # batched here, per step there: equal up to float rounding, which a ratio with a
-            # near-zero previous action amplifies by 1 / |a_prev| (seen: 2.3e-2 relative at
-            # r = 21,500), so those few states are left out; a stale snapshot or actor is off
-            # by far more on all the others
-            well_posed = before.norm(dim=-1) > 1e-3
-            assert well_posed.float().mean() > 0.9, f"batch {k}: mostly near-zero actions"
-            torch.testing.assert_close(
-                ratios[well_posed],
-                action_distance_ratio(now, before)[well_posed],
-                rtol=1e-2,
-                atol=1e-5,
-            )
+            # batched here, per step there: the actions agree up to float rounding (~1e-6),
+            # which moves a ratio by about r * 1e-6 / |a_prev| (seen: 2.3e-2 relative at
+            # r = 21,500), so each state's tolerance grows as its previous action nears zero;
+            # a stale snapshot or actor is off by far more
+            expected = action_distance_ratio(now, before)
+            rtol = 1e-2 + 1e-6 / before.norm(dim=-1).clamp_min(1e-8)
+            off = (ratios - expected).abs() > rtol * expected.abs() + 1e-5
+            assert not off.any(), f"batch {k}: ratios {ratios[off]} != recomputed {expected[off]}"
             assert gate.tau.item() == pytest.approx(expected_tau(ratios, U))
             assert sched.stats["k"] == k and sched.stats["tau"] == pytest.approx(tau_k)
             assert int(data["ue_batch"].min()) == int(data["ue_batch"].max()) == k
