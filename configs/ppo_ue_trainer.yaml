@@ -26,6 +26,11 @@ critic:
   hidden: [64, 64]
   activation: tanh
 
+test:                       # deterministic test episodes (recipes/trainer_hooks.TestEpisodes)
+  interval: 100_000         # frames; there is always one after the last batch
+  episodes: 10
+  max_steps: ${env.max_episode_steps}
+
 trainer:
   uncertainty: 0.96
   eps: 1.0e-8
@@ -41,6 +46,15 @@ trainer:
   log_interval: 10_000
   save_trainer_interval: 100_000
   save_trainer_file: ${hydra:runtime.output_dir}/trainer.pt
+  hooks:                             # the recipe's train_return and test_return_mean
+    - _target_: recipes.trainer_hooks.EpisodeReturns
+    - _target_: recipes.trainer_hooks.TestEpisodes
+      env_name: ${env.name}
+      episodes: ${test.episodes}
+      max_steps: ${test.max_steps}
+      interval: ${test.interval}
+      seed: ${trainer.seed}
+      run_dir: ${hydra:runtime.output_dir}
   actor_network:
     _target_: recipes.factories.make_actor_for
     _partial_: true

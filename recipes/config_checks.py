@@ -19,6 +19,7 @@ from omegaconf import DictConfig, ListConfig
 
 from recipes.factories import ACTIVATIONS, LOSSES, resolve_device
 from recipes.vector_env import non_box_spaces
+from recipes.video import LOGGER_VIDEO_PACKAGES, missing_video_packages
 
 COMPILE_KEYS = ("step", "advantage", "policy", "loss")  # the compile.* switches
 COMPILE_MODES = ("default", "reduce-overhead", "max-autotune", "max-autotune-no-cudagraphs")
@@ -281,6 +282,9 @@ def validate(cfg: DictConfig) -> None:
         lambda v: isinstance(v, ListConfig | list) and all(_is_int(x) and x >= 1 for x in v),
         "a list of positive integers (extra test horizons at the end), e.g. [1000]",
     )
+    video = _boolean(cfg, "eval.video")
+    _positive_int(cfg, "eval.video_steps")
+    _check(cfg, "eval.video_size", lambda v: _is_int(v) and v >= 16, "an integer of at least 16")
     _positive_int(cfg, "checkpoint.interval")
 
     backend = _choice(cfg, "logger.backend", tuple(LOGGER_PACKAGES))
@@ -289,3 +293,16 @@ def validate(cfg: DictConfig) -> None:
         raise ConfigError(
             "logger.backend", backend, f"needs the {package!r} package: pip install {package}"
         )
+    if video:
+        missing = missing_video_packages(backend)
+        if backend not in LOGGER_VIDEO_PACKAGES:
+            raise ConfigError(
+                "eval.video", True, "one of csv, tensorboard, wandb as logger.backend"
+            )
+        if missing:
+            raise ConfigError(
+                "eval.video",
+                True,
+                f"the {backend} logger's videos need {' and '.join(missing)}: pip install "
+                + ('-e ".[video]"' if backend == "csv" else " ".join(missing)),
+            )

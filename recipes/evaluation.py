@@ -22,9 +22,17 @@ from omegaconf import DictConfig, OmegaConf
 from recipes.factories import evaluate, make_env, make_models
 
 _WORKER_ACTOR = None  # the worker process's copy of the actor, built by its warm-up
+# the test episodes' seeds lie this far from the training seed, so that no test episode starts
+# where a training episode of the same run did
+TEST_SEED_OFFSET = 1_000_003
 
 
-def _blocks(episodes: int, workers: int) -> list[tuple[int, int]]:
+def first_test_seed(seed: int) -> int:
+    """The first test seed of a run trained with ``seed``: sub-env ``i`` gets ``+ i``."""
+    return int(seed) + TEST_SEED_OFFSET
+
+
+def episode_blocks(episodes: int, workers: int) -> list[tuple[int, int]]:
     """``workers`` contiguous, near-equal ``[start, stop)`` blocks of ``range(episodes)``."""
     workers = max(1, min(workers, episodes))
     bounds = [episodes * i // workers for i in range(workers + 1)]
@@ -84,7 +92,7 @@ class Evaluator:
 
     def __init__(self, cfg: DictConfig, seed: int) -> None:
         self.cfg, self.seed = cfg, int(seed)
-        self.blocks = _blocks(int(cfg.eval.episodes), int(cfg.eval.workers))
+        self.blocks = episode_blocks(int(cfg.eval.episodes), int(cfg.eval.workers))
         self._pool: ProcessPoolExecutor | None = None
         self._config = OmegaConf.to_container(cfg, resolve=True)
         self._actor = make_models(cfg, critic=False)[0]  # the trainer's block's CPU copy

@@ -7,6 +7,7 @@ algorithm; each function here builds one thing from its slice of the config.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from contextlib import contextmanager
 from functools import partial
 
@@ -42,6 +43,8 @@ def make_env(
     max_episode_steps: int,
     *,
     seed: int | None = None,
+    render_mode: str | None = None,
+    render_size: int | None = None,
 ) -> SyncGymEnv:
     """``num_envs`` copies of a gymnasium env in one in-process vector env.
 
@@ -57,14 +60,21 @@ def make_env(
         num_envs: number of sub-environments.
         max_episode_steps: horizon; episodes are truncated there.
         seed: seeds sub-env ``i`` with ``seed + i``.
+        render_mode: gymnasium's ``render_mode`` (``"rgb_array"`` for :meth:`SyncGymEnv.render`).
+        render_size: width and height of rendered frames (MuJoCo envs).
 
     Observation normalisation, when configured, lives in the models
     (:class:`normalization.RunningObsNorm`), not in the env.
     """
+    options = {"render_mode": render_mode} if render_mode is not None else {}
+    if render_size is not None:
+        options.update(width=int(render_size), height=int(render_size))
     venv = SyncVectorEnv(
         [
             lambda: DropInfo(
-                gym.make(name, max_episode_steps=max_episode_steps, disable_env_checker=True)
+                gym.make(
+                    name, max_episode_steps=max_episode_steps, disable_env_checker=True, **options
+                )
             )
             for _ in range(num_envs)
         ],
@@ -257,32 +267,56 @@ def make_loss(loss_cfg, actor, critic):
 
 # --------------------------------------------------------------------------- evaluation
 @torch.no_grad()
-def evaluate(env, policy, max_steps: int) -> torch.Tensor:
-    """Return of the first episode of every sub-env under the deterministic policy.
+def evaluate_episodes(
+    env, policy, max_steps: int, *, on_step: Callable[[torch.Tensor], None] | None = None
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Return and length of the first episode of every sub-env under the deterministic policy.
 
     All ``env.batch_size`` episodes run side by side (one vector step for all);
     the loop stops as soon as each sub-env has finished one episode, or after
     ``max_steps`` steps (the env's own horizon truncates there).
 
+    Args:
+        env: a batched TorchRL env with ``("next", "episode_reward")`` (``SyncGymEnv``).
+        policy: the actor; it runs under ``ExplorationType.DETERMINISTIC``.
+        max_steps: the most steps taken.
+
+    Keyword Args:
+        on_step: called after the reset and after every step with the boolean mask of the
+            sub-envs still in their first episode, whose state the env now holds (to render).
+
     Returns:
-        a float tensor with one return per sub-env.
+        ``(returns, lengths)``: a float and an int64 tensor with one entry per sub-env.
     """
     num = env.batch_size[0]
     returns = torch.zeros(num)
+    lengths = torch.zeros(num, dtype=torch.int64)
     finished = torch.zeros(num, dtype=torch.bool)
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         td = env.reset()
+        if on_step is not None:
+            on_step(~finished)
         for _ in range(max_steps):
             td = policy(td)
             td, td_next = env.step_and_maybe_reset(td)
             done = td["next", "done"].reshape(num)
             episode_reward = td["next", "episode_reward"].reshape(num)
+            step_count = td["next", "step_count"].reshape(num)
             newly = done & ~finished
             returns[newly] = episode_reward[newly]
+            lengths[newly] = step_count[newly]
             finished |= done
+            if on_step is not None and not finished.all():
+                on_step(~finished)
             if finished.all():
                 break
             td = td_next
     # an env horizon beyond max_steps: the unfinished episodes count as far as they got
     returns[~finished] = episode_reward[~finished]
-    return returns
+    lengths[~finished] = step_count[~finished]
+    return returns, lengths
+
+
+def evaluate(env, policy, max_steps: int) -> torch.Tensor:
+    """The returns of :func:`evaluate_episodes`: one per sub-env."""
+    return evaluate_episodes(env, policy, max_steps)[0]

@@ -25,6 +25,7 @@ if __name__ == "__main__":
     multiprocessing.set_forkserver_preload(["recipes.factories"])
     multiprocessing.forkserver.ensure_running()
 
+import copy
 import math
 import sys
 import time
@@ -37,11 +38,10 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 from torchrl.objectives.value import GAE
-from torchrl.record.loggers import get_logger
 from tqdm import tqdm
 
 from recipes.config_checks import ConfigError, config_store_clashes, validate
-from recipes.evaluation import Evaluator
+from recipes.evaluation import Evaluator, first_test_seed
 from recipes.factories import (
     make_collector,
     make_loss,
@@ -62,7 +62,9 @@ from recipes.run_io import (
     set_rng_state,
 )
 from recipes.run_lock import LOCK_FILE, RunLock, RunLocked
+from recipes.trained import next_commands
 from recipes.update import make_optimizer, make_update, set_lr
+from recipes.video import VideoUnavailable, check_rendering, log_clip, make_logger, record_episodes
 from torchrl_ue import ThresholdScheduler, UncertaintyGate
 
 CONFIGS = str(Path(__file__).resolve().parents[1] / "configs")
@@ -185,6 +187,11 @@ def _train(cfg: DictConfig, run_dir: Path) -> None:
         if state["frames"] >= cfg.collector.total_frames:
             print(f"{run_dir}: already complete ({state['frames']} frames), nothing to do")
             return
+    if cfg.eval.video:  # a machine that cannot render stops now, not at the first evaluation
+        try:
+            check_rendering(cfg.env.name)
+        except VideoUnavailable as err:
+            fail(ConfigError("eval.video", True, str(err)), run_dir)
     (run_dir / FAILED).unlink(missing_ok=True)  # a relaunched run starts with a clean slate
     device = resolve_device(cfg.device)
     torch.set_num_threads(cfg.threads.train)
@@ -253,11 +260,7 @@ def _train(cfg: DictConfig, run_dir: Path) -> None:
         tests.truncate("frames", frames)
         set_rng_state(state["rng"])
     starts.write(provenance(frames))
-    logger = get_logger(
-        cfg.logger.backend,
-        logger_name=str(run_dir / "logs"),
-        experiment_name=cfg.logger.project,
-    )
+    logger = make_logger(cfg.logger.backend, run_dir, cfg.logger.project, video=cfg.eval.video)
 
     def guarded_schedule(batch):
         """The collector's postproc: stop at a non-finite value, then the scheduler
@@ -301,7 +304,7 @@ def _train(cfg: DictConfig, run_dir: Path) -> None:
         )
 
     # the same test episodes at every evaluation, over eval.workers processes
-    test_episodes = Evaluator(cfg, seed=cfg.seed + 1_000_003)
+    test_episodes = Evaluator(cfg, seed=first_test_seed(cfg.seed))
 
     def run_evaluation(horizon: int) -> None:
         returns = test_episodes(actor, horizon)  # deterministic: the gate is not involved
@@ -315,6 +318,17 @@ def _train(cfg: DictConfig, run_dir: Path) -> None:
         tests.write(row)
         if horizon == cfg.eval.max_steps:
             logger.log_scalar("test_return", row["test_return_mean"], step=frames)
+            if cfg.eval.video:  # a clip of test episode 0, through the run's logger
+                cpu_actor = actor if device.type == "cpu" else copy.deepcopy(actor).cpu()
+                (clip,), fps = record_episodes(
+                    cpu_actor,
+                    cfg.env.name,
+                    horizon,
+                    first_test_seed(cfg.seed),
+                    max_steps=cfg.eval.video_steps,
+                    size=cfg.eval.video_size,
+                )
+                log_clip(logger, "test_episode", clip, fps, step=frames)
         bar.write(
             f"frames {frames}: test return (horizon {horizon}) "
             f"{row['test_return_mean']:.1f} ± {row['test_return_std']:.1f}"
@@ -417,6 +431,7 @@ def _train(cfg: DictConfig, run_dir: Path) -> None:
         bar.close()
         collector.shutdown()
         test_episodes.close()
+    print(next_commands(run_dir, logs=run_dir / "logs"))
 
 
 if __name__ == "__main__":

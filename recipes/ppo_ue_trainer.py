@@ -17,10 +17,12 @@ from __future__ import annotations
 from pathlib import Path
 
 import hydra
+from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
 from omegaconf import DictConfig
 
 import torchrl_ue.trainers  # noqa: F401  (registers the trainer configs)
+from recipes.trained import next_commands
 
 CONFIGS = str(Path(__file__).resolve().parents[1] / "configs")
 
@@ -29,6 +31,8 @@ CONFIGS = str(Path(__file__).resolve().parents[1] / "configs")
 def main(cfg: DictConfig) -> None:
     trainer = instantiate(cfg.trainer)
     trainer.train()
+    run_dir = Path(HydraConfig.get().runtime.output_dir)
+    print(next_commands(run_dir, logs=run_dir / cfg.trainer.logger.exp_name, plot=False))
 
 
 if __name__ == "__main__":

@@ -156,6 +156,16 @@ class SyncGymEnv(EnvBase):
             batch_size=self.batch_size,
         )
 
+    def render(self) -> np.ndarray:
+        """The sub-envs' frames stacked, ``[num_envs, H, W, 3]`` uint8 (gymnasium's
+        ``render()`` of each, so the venv must be made with ``render_mode="rgb_array"``)."""
+        if self.venv.render_mode != "rgb_array":
+            raise ValueError(
+                f"SyncGymEnv.render needs sub-envs made with render_mode='rgb_array', got "
+                f"{self.venv.render_mode!r}."
+            )
+        return np.stack(self.venv.render())
+
     def _set_seed(self, seed: int | None) -> None:
         # as GymWrapper: a full reset seeding sub-env i with seed + i
         self.reset(seed=seed)

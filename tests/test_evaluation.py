@@ -11,16 +11,16 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
-from recipes.evaluation import Evaluator, _blocks
+from recipes.evaluation import Evaluator, episode_blocks
 from recipes.factories import make_actor, make_env, make_obs_norm
 from tests.recipe_helpers import ROOT, process_tree, recipe_command
 
 
 def test_blocks_partition_the_episodes_contiguously():
-    assert _blocks(100, 2) == [(0, 50), (50, 100)]
-    assert _blocks(5, 3) == [(0, 1), (1, 3), (3, 5)]
-    assert _blocks(3, 8) == [(0, 1), (1, 2), (2, 3)]  # never an empty block
-    assert _blocks(7, 1) == [(0, 7)]
+    assert episode_blocks(100, 2) == [(0, 50), (50, 100)]
+    assert episode_blocks(5, 3) == [(0, 1), (1, 3), (3, 5)]
+    assert episode_blocks(3, 8) == [(0, 1), (1, 2), (2, 3)]  # never an empty block
+    assert episode_blocks(7, 1) == [(0, 7)]
 
 
 @pytest.mark.parametrize("workers", [2, 3])
