@@ -1,8 +1,8 @@
 # PPO-UE training recipe (recipes/ppo_ue.py). Every tunable number lives here or in a group.
 defaults:
   - env: walker2d
-  - loss: clip_ppo
-  - logger: csv
+  - objective: clip_ppo   # the loss (cfg.loss): objective=clip_ppo | klpen_ppo | a2c | reinforce
+  - log: csv              # the logger (cfg.logger): log=csv | tensorboard | wandb
   - _self_
   - experiment: paper
   - override hydra/job_logging: stdout   # no log file: a rejected config leaves no trace

@@ -100,9 +100,12 @@ def make_collector(
     itself: one process, one device).
     """
     make = partial(make_env, env_cfg.name, env_cfg.num_envs, env_cfg.max_episode_steps)
+    batch = int(collector_cfg.frames_per_batch)
     kwargs = {
-        "frames_per_batch": collector_cfg.frames_per_batch,
-        "total_frames": total_frames,
+        "frames_per_batch": batch,
+        # whole batches: what TorchRL collects anyway (it rounds up, with a warning); the
+        # recipe's loop stops at the first batch that reaches the configured total
+        "total_frames": batch * math.ceil(total_frames / batch),
         "postproc": postproc,
         "env_device": "cpu",
         "policy_device": "cpu",

@@ -2,7 +2,7 @@
 
     python recipes/ppo_ue.py                                   # the paper's Walker2d-v5 run, U = 0.96
     python recipes/ppo_ue.py ue.uncertainty=1.0                # plain PPO, same settings
-    python recipes/ppo_ue.py experiment=smoke loss=a2c         # a few seconds, another loss
+    python recipes/ppo_ue.py experiment=smoke objective=a2c         # a few seconds, another loss
     python recipes/ppo_ue.py hydra.run.dir=DIR resume=true     # continue a run from its checkpoint
 
 Per iteration: collect a batch with the gate (the scheduler runs as the
@@ -15,12 +15,12 @@ from __future__ import annotations
 import multiprocessing
 import multiprocessing.forkserver
 
-if __name__ == "__main__":
+if __name__ == "__main__" and multiprocessing.get_start_method(allow_none=True) is None:
     # MultiSyncCollector's workers fork from a server process that imports torch, TorchRL and
     # the envs while this process imports the same, instead of each spawned worker importing
     # them again after the trainer has. Unlike plain fork, the workers do not inherit the
-    # trainer's threads or open files. Set only when run as a script: an importer keeps its
-    # own start method.
+    # trainer's threads or open files. Set only when run as a script in a process that has not
+    # chosen a start method yet (importing TorchRL chooses spawn): an importer keeps its own.
     multiprocessing.set_start_method("forkserver")
     multiprocessing.set_forkserver_preload(["recipes.factories"])
     multiprocessing.forkserver.ensure_running()
@@ -50,6 +50,7 @@ from recipes.factories import (
     scale_schedule,
 )
 from recipes.guards import NonFiniteError, require_finite
+from recipes.quiet import silence_known_noise
 from recipes.run_io import (
     CheckpointError,
     CSVTable,
@@ -145,6 +146,7 @@ def run(cfg: DictConfig) -> None:
 
 
 def train(cfg: DictConfig, run_dir: Path) -> None:
+    silence_known_noise()  # in every process that trains, sweep workers included
     try:
         validate(cfg)
     except ConfigError as err:

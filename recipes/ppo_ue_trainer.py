@@ -14,6 +14,8 @@ carries τ and the snapshot, logging of PU and τ, checkpoints). The recipe
 
 from __future__ import annotations
 
+import shutil
+import sys
 from pathlib import Path
 
 import hydra
@@ -22,16 +24,27 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig
 
 import torchrl_ue.trainers  # noqa: F401  (registers the trainer configs)
+from recipes.config_checks import ConfigError
 from recipes.trained import next_commands
+from recipes.trainer_checks import validate_trainer
 
 CONFIGS = str(Path(__file__).resolve().parents[1] / "configs")
+HYDRA_FILES = {".hydra", "ppo_ue_trainer.log"}  # what Hydra writes into a run dir at start
 
 
 @hydra.main(config_path=CONFIGS, config_name="ppo_ue_trainer", version_base="1.3")
 def main(cfg: DictConfig) -> None:
+    run_dir = Path(HydraConfig.get().runtime.output_dir)
+    try:
+        validate_trainer(cfg)
+    except ConfigError as err:
+        # a refused config leaves no run behind: only what Hydra wrote before this call
+        if run_dir.is_dir() and {p.name for p in run_dir.iterdir()} <= HYDRA_FILES:
+            shutil.rmtree(run_dir)
+        print(err, file=sys.stderr)
+        raise SystemExit(2) from None
     trainer = instantiate(cfg.trainer)
     trainer.train()
-    run_dir = Path(HydraConfig.get().runtime.output_dir)
     print(next_commands(run_dir, logs=run_dir / cfg.trainer.logger.exp_name, plot=False))
 
 

@@ -19,7 +19,7 @@ from tests.recipe_helpers import (  # noqa: F401
 
 @pytest.mark.parametrize("loss", ["clip_ppo", "klpen_ppo", "a2c", "reinforce"])
 def test_smoke_run_writes_all_outputs(tmp_path, loss):
-    run_recipe(tmp_path, f"loss={loss}")
+    run_recipe(tmp_path, f"objective={loss}")
     metrics = read_csv(tmp_path / "metrics.csv")
     assert [int(r["iteration"]) for r in metrics] == [1, 2, 3, 4]
     assert [int(r["frames"]) for r in metrics] == [256, 512, 768, 1024]
@@ -180,7 +180,7 @@ def test_the_losses_are_torchrls_own(loss, expected):
 
     from recipes.factories import make_loss, make_models
 
-    cfg = _smoke_cfg(f"loss={loss}")
+    cfg = _smoke_cfg(f"objective={loss}")
     actor, critic, _ = make_models(cfg)
     module = make_loss(cfg.loss, actor, critic)
     assert type(module) is getattr(torchrl.objectives, expected)
@@ -307,7 +307,7 @@ def test_every_loss_and_experiment_takes_a_step_on_each_task(task):
     with initialize_config_dir(str(ROOT / "configs"), version_base="1.3"):
         cfgs = {
             (experiment, loss): compose(
-                "config", overrides=[f"experiment={experiment}", f"env={task}", f"loss={loss}"]
+                "config", overrides=[f"experiment={experiment}", f"env={task}", f"objective={loss}"]
             )  # fmt: skip
             for experiment in ("paper", "standard")
             for loss in losses

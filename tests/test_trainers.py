@@ -27,7 +27,6 @@ from torchrl.record.loggers import CSVLogger
 from recipes.factories import make_actor_for as build_actor
 from recipes.factories import make_critic_for as build_critic
 from recipes.factories import make_env
-from tests.recipe_helpers import recipe_command
 from tests.test_collection import expected_tau
 from torchrl_ue import ThresholdScheduler, UncertaintyGate
 
@@ -234,22 +233,38 @@ def test_the_hydra_entry_point_trains_through_ppo_trainer(tmp_path):
     assert (out / "trainer.pt").exists()
 
 
-IMPORTED_FIRST = """
+BOTH_APPS = """
 import runpy, sys
-import torchrl_ue.trainers
-sys.argv = sys.argv[1:]
-runpy.run_path("recipes/ppo_ue.py", run_name="recipe")["main"]()
+recipe_argv, trainer_argv = sys.argv[1:3], sys.argv[3:]
+
+def run(script, argv):
+    sys.argv = [script, *argv]
+    try:
+        runpy.run_path(script, run_name="__main__")
+    except SystemExit as exit_info:
+        assert exit_info.code in (0, None), (script, exit_info.code)
+
+run("recipes/ppo_ue.py", [recipe_argv[0] + "/first", *recipe_argv[1:]])   # before the trainer app
+run("recipes/ppo_ue_trainer.py", trainer_argv)                          # registers TorchRL's configs
+run("recipes/ppo_ue.py", [recipe_argv[0] + "/second", *recipe_argv[1:]])  # and after it
+print("both apps ran")
 """
 
 
-def test_the_recipe_refuses_a_process_holding_torchrls_trainer_configs(tmp_path):
-    run_dir = tmp_path / "run"
-    cmd = [sys.executable, "-c", IMPORTED_FIRST, *recipe_command(run_dir)[1:]]
+def test_the_recipe_and_the_trainer_app_share_one_process_in_either_order(tmp_path):
+    recipe = [f"hydra.run.dir={tmp_path}/recipe", "experiment=smoke"]
+    trainer = [
+        "env.name=Pendulum-v1", "env.max_episode_steps=200", "env.num_envs=2",
+        "frames_per_batch=128", "minibatch_size=64", "trainer.optim_steps_per_batch=2",
+        "trainer.num_epochs=1", "trainer.total_frames=256", "trainer.progress_bar=false",
+        "test.episodes=2", "test.max_steps=20", f"hydra.run.dir={tmp_path}/trainer",
+    ]  # fmt: skip
+    cmd = [sys.executable, "-c", BOTH_APPS, *recipe, *trainer]
     done = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
-    assert done.returncode == 2, done.stderr[-2000:]
-    assert len(done.stderr.strip().splitlines()) == 1
-    assert done.stderr.startswith("config error: Hydra's ConfigStore in this process holds ")
-    for option in ("logger/csv", "logger/tensorboard", "logger/wandb", "loss/a2c"):
-        assert option in done.stderr
-    assert "run recipes/ppo_ue.py in a process that does not import them" in done.stderr
-    assert not run_dir.exists()
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert done.stdout.strip().endswith("both apps ran")
+    for order in ("first", "second"):
+        config = (tmp_path / "recipe" / order / "config.yaml").read_text()
+        assert "name: clip_ppo" in config and "backend: csv" in config  # the recipe's own
+        assert len((tmp_path / "recipe" / order / "metrics.csv").read_text().splitlines()) == 5
+    assert (tmp_path / "trainer" / "trainer.pt").exists()

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable, Sequence
 
 import torch
 from tensordict import TensorDictBase
+from torchrl.collectors import MultiCollector
 from torchrl.envs.transforms import Transform
 
 from torchrl_ue.functional import (
@@ -26,6 +28,26 @@ COPY_REFUSED = (
     "threshold and snapshot the collector's policy receives (MultiAsyncCollector copies its "
     f"postproc and collects asynchronously, which PPO-UE does not support); {ASYNC_FIX}."
 )
+
+
+def shut_down_copying_collector(frame) -> None:
+    """Shuts down the multi-process collector whose construction is copying the scheduler.
+
+    ``MultiAsyncCollector`` copies its ``postproc`` after its workers have started, so the
+    refusal leaves a half-built collector whose worker processes stay alive as long as the
+    exception is referenced (a notebook, Hydra or any framework that keeps the traceback),
+    and the interpreter then waits for them at exit. The collector is the ``self`` of a
+    calling frame; its public ``shutdown()`` ends the workers before the refusal is raised.
+    """
+    try:
+        while frame is not None:
+            owner = frame.f_locals.get("self")
+            if isinstance(owner, MultiCollector):
+                owner.shutdown(raise_on_error=False)
+                return
+            frame = frame.f_back
+    finally:
+        del frame  # no reference cycle through the frames
 
 
 class ThresholdScheduler(Transform):
@@ -132,9 +154,11 @@ class ThresholdScheduler(Transform):
         return self._gate
 
     def __deepcopy__(self, memo):
+        shut_down_copying_collector(inspect.currentframe())
         raise TypeError(COPY_REFUSED)
 
     def __reduce_ex__(self, protocol):
+        shut_down_copying_collector(inspect.currentframe())
         raise TypeError(COPY_REFUSED)
 
     def uncertainty_at(self, k: int) -> float:

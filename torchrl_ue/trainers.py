@@ -21,7 +21,7 @@ import torch
 from hydra.core.config_store import ConfigStore
 from omegaconf import ListConfig
 from tensordict import TensorDictBase
-from torchrl.collectors import Collector
+from torchrl.collectors import AsyncBatchedCollector, AsyncCollector, Collector, MultiAsyncCollector
 from torchrl.trainers.algorithms import A2CTrainer, PPOTrainer, ReinforceTrainer
 from torchrl.trainers.algorithms.configs.trainers import (
     A2CTrainerConfig,
@@ -31,7 +31,7 @@ from torchrl.trainers.algorithms.configs.trainers import (
 from torchrl.weight_update import NoWeightSyncScheme, SharedMemWeightSyncScheme
 
 from torchrl_ue.gate import UncertaintyGate
-from torchrl_ue.scheduler import ThresholdScheduler
+from torchrl_ue.scheduler import ASYNC_FIX, ThresholdScheduler
 
 __all__ = [
     "A2CUETrainer",
@@ -43,6 +43,27 @@ __all__ = [
 # the trainer attribute the weight update reads the collector's policy weights from
 GATE_PATH = "gate"
 LOGGED = ("posterior_uncertainty", "tau", "next_tau", "explore_fraction", "ratio_median")
+
+
+ASYNCHRONOUS = (MultiAsyncCollector, AsyncCollector, AsyncBatchedCollector)
+
+
+def check_synchronous(collector_class: Any, keywords: dict[str, Any] | None = None) -> None:
+    """Refuses, in one line and before anything is built, a collector class (or ``Collector``
+    keywords) that collects asynchronously: its batches would be gated by a state that missed
+    the last update, and ``MultiAsyncCollector`` copies the scheduler."""
+    keywords = keywords or {}
+    if isinstance(collector_class, type) and issubclass(collector_class, ASYNCHRONOUS):
+        raise ValueError(
+            f"{collector_class.__name__} collects asynchronously, which PPO-UE does not "
+            f"support: {ASYNC_FIX}."
+        )
+    backend = keywords.get("backend") or "direct"
+    if backend != "direct" and keywords.get("sync") is not True:
+        raise ValueError(
+            f"Collector(backend={backend!r}) collects asynchronously unless sync=True, which "
+            f"PPO-UE does not support: pass sync=True, or {ASYNC_FIX}."
+        )
 
 
 def check_wiring(gate: UncertaintyGate, scheduler: ThresholdScheduler, loss_module, collector):
@@ -184,6 +205,8 @@ def make_ue_trainer(
             kwargs[name] = tuple(kwargs[name])
     if kwargs.get("optim_steps_per_batch") is None:
         kwargs["optim_steps_per_batch"] = 1
+    # before anything is built: an asynchronous collector class would start its workers first
+    check_synchronous(getattr(collector, "func", collector), getattr(collector, "keywords", {}))
     actor, critic = _built(actor_network), _built(critic_network)
     gate = UncertaintyGate(actor, eps=eps)
     scheduler = ThresholdScheduler(gate, uncertainty=uncertainty)

@@ -19,4 +19,4 @@ eval:
 compile:   # the whole gradient step and GAE (docs/performance.md: 1.25x eager in steady state)
   step: true
   advantage: true
-# clip epsilon 0.2 is the clip_ppo default (configs/loss/clip_ppo.yaml)
+# clip epsilon 0.2 is the clip_ppo default (configs/objective/clip_ppo.yaml)

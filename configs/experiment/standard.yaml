@@ -2,7 +2,7 @@
 # The standard PPO MuJoCo settings (Schulman et al. 2017, as in CleanRL's ppo_continuous_action.py
 # and TorchRL's sota ppo_mujoco.py), for any env=<task>:
 # 2,048 frames per update, 10 epochs of 64-sample minibatches, Adam 3e-4 annealed linearly to 0,
-# clip 0.2 (configs/loss/clip_ppo.yaml), gamma 0.99, lambda 0.95, a learned state-independent
+# clip 0.2 (configs/objective/clip_ppo.yaml), gamma 0.99, lambda 0.95, a learned state-independent
 # log std (init 0), value coefficient 0.5, no entropy bonus, grad norm 0.5, observation
 # normalisation, the task's own 1,000-step limit, 1M frames; 20 deterministic test episodes at
 # 1,000 steps every 100k frames and at the end.

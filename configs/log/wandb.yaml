@@ -1,2 +1,3 @@
+# @package logger
 backend: wandb
 project: torchrl_ue

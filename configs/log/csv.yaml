@@ -1,2 +1,3 @@
+# @package logger
 backend: csv
 project: torchrl_ue

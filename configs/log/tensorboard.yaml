@@ -1,2 +1,3 @@
+# @package logger
 backend: tensorboard
 project: torchrl_ue

@@ -1,6 +1,6 @@
-name: klpen_ppo
-dtarg: 0.01
-beta: 1.0
+# @package loss
+name: clip_ppo
+clip_epsilon: 0.2
 critic_coeff: 0.5
 entropy_coeff: 0.0
 normalize_advantage: true

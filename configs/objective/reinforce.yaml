@@ -1,1 +1,2 @@
+# @package loss
 name: reinforce

@@ -1,0 +1,102 @@
+"""Validation of ``recipes/ppo_ue_trainer.py``'s config before anything is built.
+
+The same one-line errors as the recipe's (:class:`recipes.config_checks.ConfigError`: the key,
+the value and what is allowed), for the keys of ``configs/ppo_ue_trainer.yaml``; the collector
+class is checked here too, so an asynchronous one is refused before TorchRL starts a worker.
+"""
+
+from __future__ import annotations
+
+from hydra.utils import get_class
+from omegaconf import DictConfig, OmegaConf
+from torchrl.collectors import BaseCollector, MultiCollector
+
+from recipes.config_checks import (
+    ConfigError,
+    _check,
+    _is_int,
+    _is_number,
+    _non_box_spaces,
+    _positive_int,
+    _positive_number,
+    known_env_ids,
+)
+from torchrl_ue.trainers import check_synchronous
+
+COLLECTOR_KEY = "trainer.collector._target_"
+
+
+def validate_trainer(cfg: DictConfig) -> None:
+    """Raises :class:`ConfigError` for the first value the trainer app cannot run with."""
+    name = _check(cfg, "env.name", lambda v: isinstance(v, str) and v != "", "a gymnasium env id")
+    if name not in known_env_ids():
+        raise ConfigError("env.name", name, "a registered gymnasium env id, e.g. Walker2d-v5")
+    not_boxes = _non_box_spaces(name)
+    if not_boxes:
+        raise ConfigError(
+            "env.name", name, f"an env with Box observations and actions ({not_boxes})"
+        )
+    num_envs = _positive_int(cfg, "env.num_envs")
+    _positive_int(cfg, "env.max_episode_steps")
+
+    workers = _collector_workers(cfg)
+    fpb = _positive_int(cfg, "frames_per_batch")
+    if fpb % (num_envs * workers):
+        across = f"env.num_envs x trainer.collector.num_workers = {num_envs} x {workers}"
+        raise ConfigError(
+            "frames_per_batch", fpb, f"a multiple of {across if workers > 1 else num_envs}"
+        )
+    _check(
+        cfg,
+        "minibatch_size",
+        lambda v: _is_int(v) and 1 <= v <= fpb,
+        f"an integer in [1, frames_per_batch = {fpb}]",
+    )
+    _check(
+        cfg,
+        "trainer.total_frames",
+        lambda v: _is_int(v) and v >= fpb,
+        f"an integer at least frames_per_batch ({fpb})",
+    )
+    _positive_int(cfg, "trainer.num_epochs")
+    _positive_int(cfg, "trainer.optim_steps_per_batch")
+    _check(cfg, "trainer.seed", lambda v: _is_int(v) and v >= 0, "a non-negative integer")
+    _check(
+        cfg, "trainer.uncertainty", lambda v: _is_number(v) and 0 <= v <= 1, "a number in [0, 1]"
+    )
+    _positive_number(cfg, "trainer.eps")
+    for key in ("test.interval", "test.episodes", "test.max_steps"):
+        _positive_int(cfg, key)
+
+
+def _collector_workers(cfg: DictConfig) -> int:
+    """The collector's worker processes (1 for ``Collector``), after refusing a class that is
+    not a collector, an asynchronous one, and a multi-process one without ``num_workers``."""
+    target = _check(cfg, COLLECTOR_KEY, lambda v: isinstance(v, str), "a collector class path")
+    try:
+        cls = get_class(target)
+    except Exception:  # noqa: BLE001 - Hydra wraps the import error
+        cls = None
+    if not (isinstance(cls, type) and issubclass(cls, BaseCollector)):
+        raise ConfigError(
+            COLLECTOR_KEY,
+            target,
+            "a TorchRL collector class, e.g. torchrl.collectors.Collector or "
+            "torchrl.collectors.MultiSyncCollector",
+        )
+    keywords = OmegaConf.to_container(cfg.trainer.collector, resolve=False)
+    try:
+        check_synchronous(cls, {k: keywords.get(k) for k in ("backend", "sync")})
+    except ValueError as err:
+        raise ConfigError(COLLECTOR_KEY, target, str(err)) from None
+    if not issubclass(cls, MultiCollector):
+        return 1
+    workers = keywords.get("num_workers")
+    if not (_is_int(workers) and workers >= 1):
+        raise ConfigError(
+            "trainer.collector.num_workers",
+            workers,
+            f"a positive integer: {cls.__name__} steps the env in that many worker processes "
+            "(+trainer.collector.num_workers=N)",
+        )
+    return workers
