@@ -15,6 +15,17 @@ import pytest
 import torch
 from tensordict import TensorDict
 from torchrl.collectors import Collector, MultiAsyncCollector, MultiSyncCollector
+from torchrl.envs import (
+    Compose,
+    GymEnv,
+    ObservationNorm,
+    ParallelEnv,
+    RewardSum,
+    SerialEnv,
+    StepCounter,
+    TransformedEnv,
+    VecNormV2,
+)
 
 from tests.conftest import make_actor, make_pendulum_env, perturb_
 from tests.test_collection import expected_tau
@@ -114,6 +125,44 @@ def test_synchronous_collectors_run_ppo_ue_exactly(kind):
     sched = ThresholdScheduler(gate, uncertainty=float(U))
     collector = build(kind if kind != "backend=direct" else "Collector", gate, sched)
     collector.set_seed(0)
+    collect_and_check(collector, gate, sched)
+
+
+def gym_pendulum(transform=None):
+    """TorchRL's own GymEnv (one Pendulum), with the step count and return, and ``transform``."""
+    env = TransformedEnv(GymEnv("Pendulum-v1"), Compose(StepCounter(40), RewardSum()))
+    if transform is not None:
+        env.append_transform(transform)
+    env.set_seed(0)
+    return env
+
+
+ENVS = {
+    "GymEnv": gym_pendulum,
+    "SerialEnv-2": lambda: SerialEnv(2, gym_pendulum),
+    "ParallelEnv-2": lambda: ParallelEnv(2, gym_pendulum, mp_start_method="spawn"),
+    "VecNormV2": lambda: gym_pendulum(VecNormV2(in_keys=["observation"], decay=0.99, eps=1e-4)),
+    "ObservationNorm": lambda: gym_pendulum(
+        ObservationNorm(loc=0.5, scale=2.0, in_keys=["observation"])
+    ),
+}
+
+
+@pytest.mark.parametrize("kind", sorted(ENVS))
+def test_torchrl_envs_and_transforms_run_ppo_ue_exactly(kind):
+    """The gate in a Collector over TorchRL's own envs and normalisation transforms: the
+    ratios are those of the (normalised) observations the policy saw."""
+    torch.manual_seed(0)
+    gate = pendulum_gate()
+    sched = ThresholdScheduler(gate, uncertainty=float(U))
+    collector = Collector(
+        ENVS[kind],
+        gate,
+        frames_per_batch=FRAMES,
+        total_frames=FRAMES * BATCHES,
+        postproc=sched,
+        auto_register_policy_transforms=False,
+    )
     collect_and_check(collector, gate, sched)
 
 

@@ -1,9 +1,11 @@
 """The tree's two halves: the training app never depends on the analysis tools."""
 
 import ast
+import re
 from pathlib import Path
 
-RECIPES = Path(__file__).resolve().parents[1] / "recipes"
+ROOT = Path(__file__).resolve().parents[1]
+RECIPES = ROOT / "recipes"
 
 
 def imported_modules(path: Path) -> set[str]:
@@ -31,3 +33,22 @@ def test_the_analysis_half_holds_the_report_command_and_its_modules():
     analysis = {p.name for p in (RECIPES / "analysis").glob("*.py")}
     assert {"report.py", "stats.py", "study_report.py", "sensitivity_report.py"} <= analysis
     assert not (RECIPES / "report.py").exists()
+
+
+def test_every_test_named_in_the_composition_map_exists():
+    """docs/composing.md names a test for each row: each must be a test function of that file
+    (and a parameter id it names must appear there), so the page cannot drift from the suite."""
+    page = (ROOT / "docs" / "composing.md").read_text()
+    named = re.findall(r"`(tests/test_\w+\.py)::(test_\w+)(?:\[([^\]]+)\])?`", page)
+    assert len(named) >= 30
+    missing = []
+    for path, name, param in named:
+        source = (ROOT / path).read_text() if (ROOT / path).exists() else ""
+        functions = {
+            node.name for node in ast.walk(ast.parse(source)) if isinstance(node, ast.FunctionDef)
+        }
+        if name not in functions or (param and f'"{param}"' not in source):
+            missing.append(f"{path}::{name}" + (f"[{param}]" if param else ""))
+    assert missing == []
+    readme = (ROOT / "README.md").read_text()
+    assert "(docs/composing.md)" in readme
