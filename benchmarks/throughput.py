@@ -428,6 +428,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--whole-frames", type=int, default=0, help="also one run of N frames each")
     parser.add_argument("--device", default=None, help="also the default with device=DEVICE")
     parser.add_argument("--markdown", type=Path, default=None, help="also write the report here")
+    parser.add_argument(
+        "--gate-frames", type=int, default=20_000, help="frames of the policy-forward timing"
+    )
     args = parser.parse_args(argv)
     if args.repeats < 0 or (args.repeats == 0 and not args.whole_frames):
         parser.error("--repeats must be >= 1, or 0 with --whole-frames N (the whole runs alone)")
@@ -441,7 +444,13 @@ def main(argv: list[str] | None = None) -> None:
 
     gate_cost = json.loads(
         run_measured(
-            [sys.executable, "benchmarks/contenders.py", "gate", "--frames=20000", "--n-envs=16"]
+            [
+                sys.executable,
+                "benchmarks/contenders.py",
+                "gate",
+                f"--frames={args.gate_frames}",
+                "--n-envs=16",
+            ]
         )[0]
         .stdout.strip()
         .splitlines()[-1]

@@ -23,7 +23,6 @@ if __name__ == "__main__" and multiprocessing.get_start_method(allow_none=True) 
     # chosen a start method yet (importing TorchRL chooses spawn): an importer keeps its own.
     multiprocessing.set_start_method("forkserver")
     multiprocessing.set_forkserver_preload(["recipes.factories"])
-    multiprocessing.forkserver.ensure_running()
 
 import copy
 import math
@@ -195,6 +194,10 @@ def _train(cfg: DictConfig, run_dir: Path) -> None:
         except VideoUnavailable as err:
             fail(ConfigError("eval.video", True, str(err)), run_dir)
     (run_dir / FAILED).unlink(missing_ok=True)  # a relaunched run starts with a clean slate
+    if cfg.collector.workers > 1 and multiprocessing.get_start_method() == "forkserver":
+        # the server imports the envs and TorchRL while this process builds the models, not
+        # after (a run with one worker never starts it)
+        multiprocessing.forkserver.ensure_running()
     device = resolve_device(cfg.device)
     torch.set_num_threads(cfg.threads.train)
     torch.manual_seed(cfg.seed)

@@ -9,9 +9,9 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def test_throughput_benchmark_produces_the_table(tmp_path):
     out = tmp_path / "perf.md"
-    cmd = [sys.executable, "benchmarks/throughput.py", "--settings", "paper", "--frames", "6144",
+    cmd = [sys.executable, "benchmarks/throughput.py", "--settings", "paper", "--frames", "4096",
            "--repeats", "1", "--warmup", "1", "--variants", "eager", "--raw-envs", "4",
-           "--sb3-envs", "8", "--markdown", str(out)]  # fmt: skip
+           "--sb3-envs", "8", "--gate-frames", "2048", "--markdown", str(out)]  # fmt: skip
     proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "### `experiment=paper`" in proc.stdout

@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import os
-import subprocess
-import sys
 
 import pytest
-import yaml
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
 
-from recipes.cores import available_cores, per_worker, workers_for
-from tests.recipe_helpers import RECIPE, ROOT
+from recipes.cores import available_cores, per_worker, register_resolvers, workers_for
+from tests.recipe_helpers import ROOT
 
 
 def test_workers_are_the_largest_divisor_of_the_envs_within_the_cores():
@@ -25,16 +24,19 @@ def test_available_cores_is_the_affinity_not_the_machine():
 
 
 def resolved(cores: set[int], *overrides: str, what: str = "job") -> dict:
-    """The recipe's config as ``--cfg job --resolve`` prints it (``what="hydra"``: Hydra's
-    launcher config), run pinned to ``cores``."""
-    package = ["-p", "hydra.launcher"] if what == "hydra" else []
-    proc = subprocess.run(
-        [sys.executable, str(RECIPE), *overrides, "--cfg", what, *package, "--resolve"],
-        cwd=ROOT, capture_output=True, text=True, timeout=120,
-        preexec_fn=lambda: os.sched_setaffinity(0, cores),
-    )  # fmt: skip
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    return yaml.safe_load(proc.stdout)
+    """The recipe's config resolved as ``--cfg job --resolve`` prints it (``what="hydra"``:
+    Hydra's launcher config), with this thread pinned to ``cores`` while it resolves (the
+    resolvers read the calling thread's affinity)."""
+    register_resolvers()
+    before = os.sched_getaffinity(0)
+    os.sched_setaffinity(0, cores)
+    try:
+        with initialize_config_dir(str(ROOT / "configs"), version_base="1.3"):
+            cfg = compose("config", overrides=list(overrides), return_hydra_config=what == "hydra")
+        node = cfg.hydra.launcher if what == "hydra" else cfg
+        return OmegaConf.to_container(node, resolve=True)
+    finally:
+        os.sched_setaffinity(0, before)
 
 
 def test_one_core_runs_every_env_in_one_worker_with_the_same_total():

@@ -22,6 +22,8 @@ imageio = pytest.importorskip("imageio.v2")
 pytest.importorskip("imageio_ffmpeg")
 
 TRAINER = ROOT / "recipes" / "ppo_ue_trainer.py"
+# one worker runs this module, so that its two trained runs are made once
+pytestmark = pytest.mark.xdist_group("trained_run")
 
 
 @pytest.fixture(scope="module")
