@@ -70,18 +70,37 @@ def run_in_process(
     recipe, run_dir: Path, *overrides: str, experiment: str = "smoke"
 ) -> tuple[int, str]:
     """Runs the recipe's Hydra app in this process; returns (exit status, stderr)."""
+    done = _run_here(recipe, run_dir, *overrides, experiment=experiment)
+    return done.returncode, done.stderr
+
+
+def _run_here(recipe, run_dir: Path, *overrides: str, experiment: str = "smoke"):
     argv = sys.argv
     sys.argv = recipe_command(run_dir, *overrides, experiment=experiment)[1:]
-    stderr = io.StringIO()
+    stdout, stderr = io.StringIO(), io.StringIO()
     code = 0
     try:
-        with contextlib.redirect_stderr(stderr):
+        with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
             recipe.main()
     except SystemExit as exit_info:
         code = exit_info.code if isinstance(exit_info.code, int) else 1
     finally:
         sys.argv = argv
-    return code, stderr.getvalue()
+    return subprocess.CompletedProcess(sys.argv, code, stdout.getvalue(), stderr.getvalue())
+
+
+_RECIPE = []  # this process's recipe module, loaded on first use
+
+
+def run_recipe_here(run_dir: Path, *overrides: str, check: bool = True):
+    """:func:`run_recipe` in this process (no interpreter start-up): for runs that need no
+    process of their own (no kill, no compile, no worker processes)."""
+    if not _RECIPE:
+        _RECIPE.append(load_recipe_module())
+    done = _run_here(_RECIPE[0], run_dir, *overrides)
+    if check and done.returncode != 0:
+        raise AssertionError(f"recipe failed ({done.returncode}):\n{done.stderr[-3000:]}")
+    return done
 
 
 def read_csv(path: Path) -> list[dict[str, str]]:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from tests.recipe_helpers import recipe_module, run_in_process, run_recipe  # noqa: F401
+from tests.recipe_helpers import recipe_module, run_in_process, run_recipe, run_recipe_here  # noqa: F401
 
 BAD_CONFIGS = [
     # (overrides, text the one-line message must contain)
@@ -93,11 +93,11 @@ def test_bad_config_from_the_command_line_exits_2_without_traceback(tmp_path):
 
 def test_bad_config_leaves_an_existing_run_untouched(tmp_path):
     run_dir = tmp_path / "run"
-    run_recipe(
+    run_recipe_here(
         run_dir, "collector.total_frames=256", "eval.interval=256", "checkpoint.interval=256"
     )
     before = {p.name: p.read_bytes() for p in run_dir.iterdir() if p.is_file()}
-    proc = run_recipe(run_dir, "resume=true", "optim.lr=-1", check=False)
+    proc = run_recipe_here(run_dir, "resume=true", "optim.lr=-1", check=False)
     assert proc.returncode == 2 and "optim.lr=-1" in proc.stderr
     after = {p.name: p.read_bytes() for p in run_dir.iterdir() if p.is_file()}
     assert after == before

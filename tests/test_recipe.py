@@ -14,12 +14,13 @@ from tests.recipe_helpers import (  # noqa: F401
     read_csv,
     recipe_module,
     run_recipe,
+    run_recipe_here,
 )
 
 
 @pytest.mark.parametrize("loss", ["clip_ppo", "klpen_ppo", "a2c", "reinforce"])
 def test_smoke_run_writes_all_outputs(tmp_path, loss):
-    run_recipe(tmp_path, f"objective={loss}")
+    run_recipe_here(tmp_path, f"objective={loss}")
     metrics = read_csv(tmp_path / "metrics.csv")
     assert [int(r["iteration"]) for r in metrics] == [1, 2, 3, 4]
     assert [int(r["frames"]) for r in metrics] == [256, 512, 768, 1024]
@@ -64,9 +65,9 @@ def test_smoke_run_writes_all_outputs(tmp_path, loss):
 
 
 def test_resume_continues_the_run_and_appends(tmp_path):
-    run_recipe(tmp_path, "collector.total_frames=512", "policy.annealing_frames=1024")
+    run_recipe_here(tmp_path, "collector.total_frames=512", "policy.annealing_frames=1024")
     first = torch.load(tmp_path / "checkpoint.pt", weights_only=False)
-    run_recipe(
+    run_recipe_here(
         tmp_path, "collector.total_frames=1024", "policy.annealing_frames=1024", "resume=true"
     )
     metrics = read_csv(tmp_path / "metrics.csv")
@@ -84,11 +85,11 @@ def test_resume_continues_the_run_and_appends(tmp_path):
 
 
 def test_refuses_to_overwrite_an_existing_run(tmp_path):
-    run_recipe(
+    run_recipe_here(
         tmp_path, "collector.total_frames=256", "eval.interval=256", "checkpoint.interval=256"
     )
     before = (tmp_path / "metrics.csv").read_text()
-    proc = run_recipe(tmp_path, "collector.total_frames=256", check=False)
+    proc = run_recipe_here(tmp_path, "collector.total_frames=256", check=False)
     assert proc.returncode != 0 and "resume=true" in proc.stderr
     assert (tmp_path / "metrics.csv").read_text() == before
 
@@ -108,7 +109,7 @@ def test_two_collector_workers_with_shared_normalisation(tmp_path):
 
 
 def test_pendulum_with_learned_std_and_tanh_normal(tmp_path):
-    run_recipe(
+    run_recipe_here(
         tmp_path,
         "env=pendulum",
         "policy.std=learned",
@@ -125,7 +126,7 @@ def test_same_seed_gives_identical_csvs(tmp_path):
 
     tables = []
     for name in ("a", "b"):
-        run_recipe(tmp_path / name)
+        run_recipe_here(tmp_path / name)
         metrics = [
             {k: v for k, v in row.items() if k not in time_columns}
             for row in read_csv(tmp_path / name / "metrics.csv")

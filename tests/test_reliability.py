@@ -21,6 +21,7 @@ from tests.recipe_helpers import (  # noqa: F401
     recipe_module,
     run_in_process,
     run_recipe,
+    run_recipe_here,
 )
 
 LONG = ("collector.total_frames=4096", "checkpoint.interval=256", "eval.interval=1024")
@@ -60,7 +61,7 @@ def test_sigkill_at_random_moments_then_resume(tmp_path):
         resumable = (run_dir / "checkpoint.pt").exists()
         if resumable:
             torch.load(run_dir / "checkpoint.pt", weights_only=False)  # never torn
-        run_recipe(run_dir, *LONG, *(["resume=true"] if resumable else []))
+        run_recipe_here(run_dir, *LONG, *(["resume=true"] if resumable else []))
         metrics = read_csv(run_dir / "metrics.csv")
         assert [int(r["iteration"]) for r in metrics] == list(range(1, 17)), trial
         assert [int(r["frames"]) for r in metrics] == [256 * i for i in range(1, 17)]
@@ -109,10 +110,10 @@ def test_no_process_outlives_a_killed_trainer(tmp_path):
 
 def test_resumed_run_matches_uninterrupted_run_up_to_the_checkpoint(tmp_path):
     schedule = "policy.annealing_frames=1024"
-    run_recipe(tmp_path / "whole", schedule)
-    run_recipe(tmp_path / "split", schedule, "collector.total_frames=512")
+    run_recipe_here(tmp_path / "whole", schedule)
+    run_recipe_here(tmp_path / "split", schedule, "collector.total_frames=512")
     checkpoint = torch.load(tmp_path / "split" / "checkpoint.pt", weights_only=False)
-    run_recipe(tmp_path / "split", schedule, "resume=true")
+    run_recipe_here(tmp_path / "split", schedule, "resume=true")
 
     whole = read_csv(tmp_path / "whole" / "metrics.csv")
     split = read_csv(tmp_path / "split" / "metrics.csv")
@@ -192,21 +193,21 @@ def test_nan_loss_stops_the_run(recipe_module, tmp_path, monkeypatch):  # noqa: 
 
 
 def test_corrupt_checkpoint_gives_a_clear_error(tmp_path):
-    run_recipe(
+    run_recipe_here(
         tmp_path, "collector.total_frames=256", "eval.interval=256", "checkpoint.interval=256"
     )
     (tmp_path / "checkpoint.pt").write_bytes(b"\x00not a checkpoint")
-    proc = run_recipe(tmp_path, "resume=true", check=False)
+    proc = run_recipe_here(tmp_path, "resume=true", check=False)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert "cannot resume" in proc.stderr and "unreadable" in proc.stderr
 
 
 def test_incompatible_checkpoint_gives_a_clear_error(tmp_path):
-    run_recipe(
+    run_recipe_here(
         tmp_path, "collector.total_frames=256", "eval.interval=256", "checkpoint.interval=256"
     )
     before = (tmp_path / "config.yaml").read_text()
-    proc = run_recipe(tmp_path, "resume=true", "policy.hidden=[32]", check=False)
+    proc = run_recipe_here(tmp_path, "resume=true", "policy.hidden=[32]", check=False)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert "written with policy.hidden=[16], this run has policy.hidden=[32]" in proc.stderr
     assert (tmp_path / "config.yaml").read_text() == before
@@ -215,7 +216,7 @@ def test_incompatible_checkpoint_gives_a_clear_error(tmp_path):
 def test_fresh_run_discards_tables_of_a_run_killed_before_its_first_checkpoint(tmp_path):
     tmp_path.mkdir(exist_ok=True)
     (tmp_path / "metrics.csv").write_text("iteration,frames,stale\n1,256,x\n")
-    run_recipe(
+    run_recipe_here(
         tmp_path, "collector.total_frames=512", "eval.interval=512", "checkpoint.interval=512"
     )
     metrics = read_csv(tmp_path / "metrics.csv")
@@ -223,12 +224,12 @@ def test_fresh_run_discards_tables_of_a_run_killed_before_its_first_checkpoint(t
 
 
 def test_torn_csv_row_is_dropped_on_resume(tmp_path):
-    run_recipe(
+    run_recipe_here(
         tmp_path, "collector.total_frames=512", "eval.interval=512", "checkpoint.interval=512"
     )
     with (tmp_path / "metrics.csv").open("a") as f:
         f.write("3,768,0.5")  # a crash mid-write
-    run_recipe(
+    run_recipe_here(
         tmp_path, "collector.total_frames=768", "policy.annealing_frames=1024", "resume=true"
     )
     metrics = read_csv(tmp_path / "metrics.csv")

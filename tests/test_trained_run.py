@@ -16,7 +16,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from recipes import evaluate as evaluate_app
 from recipes.trained import RunLoadError, load_actor, load_run
-from tests.recipe_helpers import ROOT, read_csv, run_recipe
+from tests.recipe_helpers import ROOT, read_csv, run_recipe_here
 
 imageio = pytest.importorskip("imageio.v2")
 pytest.importorskip("imageio_ffmpeg")
@@ -31,7 +31,7 @@ def recipe_run(tmp_path_factory):
     """A smoke run of HalfCheetah (its episodes never end early, so a clip has the whole
     horizon), with a clip of a test episode logged at each evaluation."""
     run_dir = tmp_path_factory.mktemp("recipe_run")
-    run_recipe(run_dir, "env=halfcheetah", "eval.video=true", "eval.video_size=32")
+    run_recipe_here(run_dir, "env=halfcheetah", "eval.video=true", "eval.video_size=32")
     return run_dir
 
 
