@@ -209,8 +209,11 @@ def test_the_trainer_app_logs_episode_and_test_returns(trainer_run, capsys):
     assert [float(line.split(",")[1]) for line in logged] == pytest.approx(
         [float(r["test_return_mean"]) for r in tests], rel=1e-5
     )
-    code, out, _ = evaluate(trainer_run, capsys=capsys)
+    code, out, _ = evaluate(
+        trainer_run, "--video", trainer_run / "v.mp4", "--video-size", 32, capsys=capsys
+    )
     assert code == 0
+    assert len(imageio.mimread(trainer_run / "v.mp4", memtest=False)) >= 5  # a hopper falls
     (summary,) = summaries(trainer_run)
     assert (
         summary["frames"] == 768
