@@ -146,6 +146,18 @@ def _non_box_spaces(name: str) -> str:
     return ", ".join(f"its {what} space is {kind}" for what, kind in kinds.items())
 
 
+def env_name(cfg: DictConfig, key: str = "env.name") -> str:
+    """A registered gymnasium id whose spaces are Boxes (what the vector env and the Gaussian
+    policy take)."""
+    name = _check(cfg, key, lambda v: isinstance(v, str) and v != "", "a gymnasium env id")
+    if name not in known_env_ids():
+        raise ConfigError(key, name, "a registered gymnasium env id, e.g. Walker2d-v5")
+    not_boxes = _non_box_spaces(name)
+    if not_boxes:
+        raise ConfigError(key, name, f"an env with Box observations and actions ({not_boxes})")
+    return name
+
+
 def validate(cfg: DictConfig) -> None:
     """Raises :class:`ConfigError` for the first value the recipe cannot run with."""
     _check(cfg, "seed", lambda v: _is_int(v) and v >= 0, "a non-negative integer")
@@ -183,14 +195,7 @@ def validate(cfg: DictConfig) -> None:
             f"CXX), or pass {off}",
         )
 
-    name = _check(cfg, "env.name", lambda v: isinstance(v, str) and v != "", "a gymnasium env id")
-    if name not in known_env_ids():
-        raise ConfigError("env.name", name, "a registered gymnasium env id, e.g. Walker2d-v5")
-    not_boxes = _non_box_spaces(name)
-    if not_boxes:
-        raise ConfigError(
-            "env.name", name, f"an env with Box observations and actions ({not_boxes})"
-        )
+    env_name(cfg)
     envs = _positive_int(cfg, "collector.envs")
     workers = _positive_int(cfg, "collector.workers")
     if envs % workers:

@@ -242,16 +242,23 @@ def _lookup(tree: dict[str, Any], key: str) -> Any:
     return tree
 
 
+def read_checkpoint(path: str | Path) -> Any:
+    """``torch.load`` of a checkpoint on the CPU; :class:`CheckpointError` (one line) when it
+    is unreadable."""
+    try:
+        return torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as err:  # torch raises many kinds on a damaged file
+        detail = str(err).strip().splitlines()[0] if str(err).strip() else ""
+        raise CheckpointError(
+            f"checkpoint {path} is unreadable ({type(err).__name__}: {detail})."
+        ) from None
+
+
 def load_checkpoint(path: str | Path) -> dict[str, Any]:
     path = Path(path)
     if not path.exists():
         raise CheckpointError(f"no checkpoint at {path}: nothing to resume from.")
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as err:  # torch raises many kinds on a damaged file
-        raise CheckpointError(
-            f"checkpoint {path} is unreadable ({type(err).__name__}: {err})."
-        ) from None
+    state = read_checkpoint(path)
     if not isinstance(state, dict) or "frames" not in state:
         raise CheckpointError(f"checkpoint {path} is not a torchrl_ue recipe checkpoint.")
     return state

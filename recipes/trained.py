@@ -23,14 +23,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import torch
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 from torchrl.modules import ProbabilisticActor
 
 from recipes.evaluation import first_test_seed
 from recipes.factories import make_env, make_models
-from recipes.run_io import CheckpointError, load_checkpoint
+from recipes.run_io import CheckpointError, load_checkpoint, read_checkpoint
 from recipes.vector_env import SyncGymEnv
 from torchrl_ue import UncertaintyGate
 
@@ -194,11 +193,9 @@ def _load_recipe_run(run_dir: Path) -> TrainedRun:
 def _load_trainer_run(run_dir: Path) -> TrainedRun:
     checkpoint = run_dir / TRAINER_CHECKPOINT
     try:
-        state = torch.load(checkpoint, map_location="cpu", weights_only=False)
-    except Exception as err:  # torch raises many kinds on a damaged file
-        raise RunLoadError(
-            f"checkpoint {checkpoint} is unreadable ({type(err).__name__}: {_first_line(err)})."
-        ) from None
+        state = read_checkpoint(checkpoint)
+    except CheckpointError as err:
+        raise RunLoadError(str(err)) from None
     if not isinstance(state, dict) or "ue_gate" not in state:
         raise RunLoadError(f"{checkpoint} holds no ue_gate state: not a PPO-UE trainer checkpoint.")
     cfg = _read_config(run_dir / TRAINER_CONFIG)

@@ -16,10 +16,9 @@ from recipes.config_checks import (
     _check,
     _is_int,
     _is_number,
-    _non_box_spaces,
     _positive_int,
     _positive_number,
-    known_env_ids,
+    env_name,
 )
 from torchrl_ue.trainers import check_synchronous
 
@@ -28,14 +27,7 @@ COLLECTOR_KEY = "trainer.collector._target_"
 
 def validate_trainer(cfg: DictConfig) -> None:
     """Raises :class:`ConfigError` for the first value the trainer app cannot run with."""
-    name = _check(cfg, "env.name", lambda v: isinstance(v, str) and v != "", "a gymnasium env id")
-    if name not in known_env_ids():
-        raise ConfigError("env.name", name, "a registered gymnasium env id, e.g. Walker2d-v5")
-    not_boxes = _non_box_spaces(name)
-    if not_boxes:
-        raise ConfigError(
-            "env.name", name, f"an env with Box observations and actions ({not_boxes})"
-        )
+    env_name(cfg)
     num_envs = _positive_int(cfg, "env.num_envs")
     _positive_int(cfg, "env.max_episode_steps")
 

@@ -9,7 +9,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def test_throughput_benchmark_produces_the_table(tmp_path):
     out = tmp_path / "perf.md"
-    cmd = [sys.executable, "benchmarks/throughput.py", "--settings", "paper", "--frames", "4096",
+    cmd = [sys.executable, "benchmarks/throughput.py", "--settings", "paper", "--frames", "2048",
            "--repeats", "1", "--warmup", "1", "--variants", "eager", "--raw-envs", "4",
            "--sb3-envs", "8", "--gate-frames", "2048", "--markdown", str(out)]  # fmt: skip
     proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)

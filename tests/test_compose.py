@@ -166,7 +166,9 @@ def test_torchrl_envs_and_transforms_run_ppo_ue_exactly(kind):
     collect_and_check(collector, gate, sched)
 
 
-ASYNCHRONOUS = ["MultiAsyncCollector-2", "backend=process", "backend=process:async"]
+# MultiAsyncCollector and backend=process by hand: tests/test_refusals.py (each in a process of
+# its own, which must also exit at once)
+ASYNCHRONOUS = ["backend=process:async"]
 
 
 @pytest.mark.parametrize("kind", ASYNCHRONOUS)

@@ -246,17 +246,27 @@ def test_each_compile_key_compiles_its_part_and_nothing_else(
     assert seen == compiled
 
 
+COMPILE_COMMON = ("collector.total_frames=512", "optim.anneal_lr=true")
+
+
+@pytest.fixture(scope="module")
+def eager_run(tmp_path_factory):
+    """The eager run both compiled runs are compared with (made once per worker). Annealed:
+    the compiled update reads Adam's tensor learning rate, set in place."""
+    run_dir = tmp_path_factory.mktemp("eager")
+    run_recipe_here(run_dir, *COMPILE_COMMON)
+    return read_csv(run_dir / "metrics.csv")
+
+
+@pytest.mark.xdist_group("compiled_update")
 @pytest.mark.parametrize(
     "compiled_keys",
     [("compile.loss=true",), ("compile.step=true", "compile.advantage=true")],
     ids=["loss", "update+advantage"],
 )
-def test_compiled_update_trains_like_the_eager_one(tmp_path, compiled_keys):
-    # annealed: the compiled update reads Adam's tensor learning rate, set in place
-    common = ("collector.total_frames=512", "optim.anneal_lr=true")
-    run_recipe(tmp_path / "eager", *common)
-    run_recipe(tmp_path / "compiled", *common, *compiled_keys)
-    eager = read_csv(tmp_path / "eager" / "metrics.csv")
+def test_compiled_update_trains_like_the_eager_one(tmp_path, eager_run, compiled_keys):
+    run_recipe(tmp_path / "compiled", *COMPILE_COMMON, *compiled_keys)  # a process of its own
+    eager = eager_run
     compiled = read_csv(tmp_path / "compiled" / "metrics.csv")
     assert len(eager) == len(compiled) == 2
     for a, b in zip(eager, compiled):  # same batches (the first one bit for bit), other rounding
