@@ -209,6 +209,7 @@ def main(argv: list[str] | None = None) -> int:
             seed,
             episodes=args.video_episodes,
             size=args.video_size,
+            progress=True,
         )
         frames = sum(len(c) for c in clips)
         write_mp4(args.video, np.concatenate(clips), fps)

@@ -21,6 +21,7 @@ import numpy as np
 import torch
 from torchrl.record.loggers import Logger, get_logger
 from torchrl.record.loggers.csv import CSVLogger
+from tqdm import tqdm
 
 from recipes.factories import evaluate_episodes, make_env
 
@@ -111,6 +112,7 @@ def record_episodes(
     episodes: int = 1,
     max_steps: int | None = None,
     size: int | None = None,
+    progress: bool = False,
 ) -> tuple[list[np.ndarray], int]:
     """Frames of test episodes ``0 .. episodes - 1`` (seeded ``seed + i``, as the test episodes
     are) under the deterministic policy, each ``[T, H, W, 3]`` uint8, and the env's frame rate.
@@ -125,23 +127,28 @@ def record_episodes(
         episodes: how many episodes to record.
         max_steps: a clip of at most this many steps per episode (default: the whole episode).
         size: frame width and height (default: the env's, 480 for MuJoCo).
+        progress: a progress bar over the steps (rendering costs ~0.1 s a frame on a CPU).
     """
     use_headless_gl()
     env = make_env(
         env_name, episodes, horizon, seed=seed, render_mode="rgb_array", render_size=size
     )
     frames: list[list[np.ndarray]] = [[] for _ in range(episodes)]
+    steps = min(horizon, max_steps or horizon)
+    bar = tqdm(total=steps, unit="steps", desc="video", dynamic_ncols=True, disable=not progress)
 
     def grab(active: torch.Tensor) -> None:
         if active.any():
             images = env.render()
             for i in active.nonzero().flatten().tolist():
                 frames[i].append(images[i])
+            bar.update(1)
 
     try:
         fps = render_fps(env)
-        evaluate_episodes(env, actor, min(horizon, max_steps or horizon), on_step=grab)
+        evaluate_episodes(env, actor, steps, on_step=grab)
     finally:
+        bar.close()
         env.close()
     return [np.stack(f) for f in frames], fps
 

@@ -264,8 +264,9 @@ def run_in_own_process(kind: str, mode: str) -> str:
 @pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="ray is not installed")
 @pytest.mark.xfail(
     raises=torch.distributed.DistStoreError,
-    reason="TorchRL 0.14.1's Ray weight sync (a gloo group with the Ray actors) timed out at the "
-    "first update_policy_weights_() with ray 2.61.0 on a 2-core machine; batch 0 passed",
+    reason="TorchRL 0.14.1's Ray weight sync waits 60 s (hard-coded) for the Ray actors to join "
+    "its gloo group at the first update_policy_weights_(): on a loaded 2-core machine they can "
+    "join later (it passes alone here with ray 2.60.0 and 2.61.0)",
 )
 def test_ray_backend_runs_ppo_ue_exactly_when_synchronous_and_never_yields_a_stale_batch():
     import ray
