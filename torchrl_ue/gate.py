@@ -73,6 +73,11 @@ def check_gateable(actor: TensorDictModuleBase) -> None:
             )
 
 
+def _in_group(group: tuple[str, ...], key):
+    """``key`` under the nested ``group`` when it is a plain name; a nested key as given."""
+    return (*group, key) if group and isinstance(key, str) else key
+
+
 def _per_state(mask: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
     """Reshapes a batch-shaped mask so it broadcasts against ``like``."""
     return mask.reshape(mask.shape + (1,) * (like.ndim - mask.ndim))
@@ -109,7 +114,9 @@ class UncertaintyGate(TensorDictModuleBase):
             Defaults to ``1e-8``.
 
     Keyword Args:
-        ratio_key (NestedKey, optional): where the ratio is written.
+        ratio_key (NestedKey, optional): where the ratio is written; a plain name goes into
+            the group of a nested action key (``("agents", "ue_ratio")`` for a multi-agent
+            actor writing ``("agents", "action")``: one ratio per agent state).
             Defaults to ``"ue_ratio"``.
         explore_key (NestedKey, optional): where the boolean explore mask is
             written. Defaults to ``"ue_explore"``.
@@ -190,14 +197,17 @@ class UncertaintyGate(TensorDictModuleBase):
         super().__init__()
         self.actor = actor
         self.eps = float(eps)
-        self.ratio_key = ratio_key
-        self.explore_key = explore_key
-        self.batch_key = batch_key
         self.action_key = actor.dist_sample_keys[0]
+        # a plain name goes into the action's group: ("agents", "ue_ratio") beside
+        # ("agents", "action"), one entry per agent state
+        group = self.action_key[:-1] if isinstance(self.action_key, tuple) else ()
+        self.ratio_key = _in_group(group, ratio_key)
+        self.explore_key = _in_group(group, explore_key)
+        self.batch_key = _in_group(group, batch_key)
         self.log_prob_key = actor.log_prob_keys[0] if actor.log_prob_keys else None
         self.in_keys = list(actor.in_keys)
         out_keys = list(actor.out_keys)
-        for key in (ratio_key, explore_key, batch_key):
+        for key in (self.ratio_key, self.explore_key, self.batch_key):
             if key not in out_keys:
                 out_keys.append(key)
         self.out_keys = out_keys
@@ -294,7 +304,7 @@ class UncertaintyGate(TensorDictModuleBase):
         tensordict.set(
             self.action_key, torch.where(_per_state(explore, sampled), sampled, mean_action)
         )
-        if self.log_prob_key is not None and self.log_prob_key in tensordict.keys():
+        if self.log_prob_key is not None and self.log_prob_key in tensordict.keys(True):
             log_prob = tensordict.get(self.log_prob_key)
             at_mean = dist.log_prob(mean_action)  # the density of the action an exploiter takes
             tensordict.set(
