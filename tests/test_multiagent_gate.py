@@ -113,3 +113,108 @@ def test_the_threshold_is_ranked_over_the_batchs_agent_states(share_params):
     assert int((ratios < gate.tau).sum()) == 7
     assert scheduler.stats["posterior_uncertainty"] == 1.0  # batch 0 explored everywhere
     assert int(gate.k) == 1
+
+
+vmas = pytest.importorskip("vmas")
+
+
+def navigation(seed: int = 0):
+    from torchrl.envs.libs.vmas import VmasEnv
+
+    return VmasEnv(
+        scenario="navigation", num_envs=4, continuous_actions=True, max_steps=20,
+        device="cpu", seed=seed, n_agents=AGENTS,
+    )  # fmt: skip
+
+
+def vmas_actor(env, share_params: bool, seed: int = 0) -> ProbabilisticActor:
+    """TorchRL's MAPPO/IPPO policy: MultiAgentMLP + NormalParamExtractor, TanhNormal on the
+    env's action spec."""
+    torch.manual_seed(seed)
+    obs = env.observation_spec["agents", "observation"].shape[-1]
+    act = env.full_action_spec_unbatched["agents", "action"]
+    net = torch.nn.Sequential(
+        MultiAgentMLP(
+            n_agent_inputs=obs, n_agent_outputs=2 * act.shape[-1], n_agents=AGENTS,
+            centralised=False, share_params=share_params, depth=1, num_cells=16,
+        ),
+        NormalParamExtractor(),
+    )  # fmt: skip
+    return ProbabilisticActor(
+        TensorDictModule(
+            net,
+            in_keys=[("agents", "observation")],
+            out_keys=[("agents", "loc"), ("agents", "scale")],
+        ),
+        spec=env.full_action_spec_unbatched,
+        in_keys=[("agents", "loc"), ("agents", "scale")],
+        out_keys=[env.action_key],
+        distribution_class=TanhNormal,
+        distribution_kwargs={"low": act.space.low, "high": act.space.high},
+        return_log_prob=True,
+    )
+
+
+def collect(gate, postproc, batches: int = 4, frames: int = 80):
+    from torchrl.collectors import Collector
+
+    collector = Collector(
+        navigation, gate, frames_per_batch=frames, total_frames=frames * batches,
+        postproc=postproc, auto_register_policy_transforms=False,
+    )  # fmt: skip
+    collector.set_seed(0)
+    # after construction: a collector runs its policy once there, and the gate samples where
+    # the bare actor (exploration type unset) takes its deterministic action
+    torch.manual_seed(3)
+    out = []
+    try:
+        for k, data in enumerate(collector):
+            out.append(data)
+            perturb_(getattr(gate, "actor", gate), 0.05, seed=k)  # stands in for the optimiser
+            collector.update_policy_weights_()
+    finally:
+        collector.shutdown()
+    return out
+
+
+def test_ppo_ue_on_vmas_per_agent_state(share_params):
+    env = navigation()
+    gate = UncertaintyGate(vmas_actor(env, share_params))
+    env.close()
+    scheduler = ThresholdScheduler(gate, uncertainty=0.6)
+    taus = []
+
+    def schedule(batch):
+        taus.append(gate.tau.item())  # tau_k, before the scheduler sets tau_{k+1}
+        out = scheduler(batch)
+        ratios = batch["agents", "ue_ratio"]
+        assert ratios.shape == (*batch.batch_size, AGENTS)
+        assert gate.tau.item() == exploration_threshold(ratios.reshape(-1), 0.6).item()
+        return out
+
+    for k, data in enumerate(collect(gate, schedule)):
+        ratio, explore = data["agents", "ue_ratio"], data["agents", "ue_explore"]
+        assert torch.equal(explore, ratio >= taus[k]), f"batch {k}"
+        assert int(data["agents", "ue_batch"].min()) == int(data["agents", "ue_batch"].max()) == k
+        # batch 0's ratios are all 0 (snapshot = actor), so tau_1 = 0: the gate engages from
+        # tau_2 on, per agent state
+        if k >= 2:
+            assert 0 < int(explore.sum()) < explore.numel()
+    assert int(scheduler.k) == 4 and 0 < taus[-1] < float("inf")
+
+
+def test_uncertainty_one_on_vmas_is_the_bare_actor_bit_for_bit():
+    env = navigation()
+    actor = vmas_actor(env, True)
+    env.close()
+    bare_actor = vmas_actor(navigation(), True)
+    gate = UncertaintyGate(actor)
+    gated = collect(gate, ThresholdScheduler(gate, uncertainty=1.0))
+    bare = collect(bare_actor, None)
+    for a, b in zip(gated, bare, strict=True):
+        for key in (
+            ("agents", "action"),
+            ("agents", "action_log_prob"),
+            ("next", "agents", "reward"),
+        ):
+            assert torch.equal(a[key], b[key]), key
