@@ -79,13 +79,30 @@ def parser() -> argparse.ArgumentParser:
         description="Deterministic test episodes, an MP4 and a torch.export program of a run.",
     )
     p.add_argument("run_dir", type=Path, help="a run directory of ppo_ue.py or ppo_ue_trainer.py")
-    p.add_argument("--episodes", type=_positive, help="test episodes (default: the run's)")
-    p.add_argument("--horizon", type=_positive, help="steps per episode (default: the run's)")
-    p.add_argument("--seed", type=int, help="episode i is seeded SEED + i (default: the run's)")
-    p.add_argument("--video", type=_suffixed(".mp4"), help="record the first episode(s) to OUT.mp4")
-    p.add_argument("--video-episodes", type=_positive, default=1, help="episodes in the video")
-    p.add_argument("--video-size", type=_positive, default=480, help="frame size in pixels")
-    p.add_argument("--export", type=_suffixed(".pt2"), help="write a torch.export program")
+    p.add_argument(
+        "--episodes", type=_positive, metavar="N", help="test episodes (default: the run's)"
+    )
+    p.add_argument(
+        "--horizon", type=_positive, metavar="H", help="steps per episode (default: the run's)"
+    )
+    p.add_argument(
+        "--seed", type=int, metavar="S", help="episode i is seeded SEED + i (default: the run's)"
+    )
+    p.add_argument(
+        "--video",
+        type=_suffixed(".mp4"),
+        metavar="OUT.mp4",
+        help="record the first episode(s) to OUT.mp4",
+    )
+    p.add_argument(
+        "--video-episodes", type=_positive, default=1, metavar="K", help="episodes in the video"
+    )
+    p.add_argument(
+        "--video-size", type=_positive, default=480, metavar="PX", help="frame size in pixels"
+    )
+    p.add_argument(
+        "--export", type=_suffixed(".pt2"), metavar="OUT.pt2", help="write a torch.export program"
+    )
     p.add_argument("--no-eval", action="store_true", help="skip the test episodes")
     return p
 
