@@ -299,11 +299,11 @@ def validate(cfg: DictConfig) -> None:
             "logger.backend", backend, f"needs the {package!r} package: pip install {package}"
         )
     if video:
-        missing = missing_video_packages(backend)
         if backend not in LOGGER_VIDEO_PACKAGES:
             raise ConfigError(
                 "eval.video", True, "one of csv, tensorboard, wandb as logger.backend"
             )
+        missing = missing_video_packages(backend)
         if missing:
             raise ConfigError(
                 "eval.video",

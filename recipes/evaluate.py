@@ -37,8 +37,8 @@ from recipes.trained import RunLoadError, TrainedRun, load_run
 from recipes.video import (
     VideoUnavailable,
     check_rendering,
-    missing_video_packages,
     record_episodes,
+    require_mp4_writer,
     write_mp4,
 )
 
@@ -185,12 +185,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         args = parser().parse_args(argv)
         run = load_run(args.run_dir)
-        if args.video is not None:
-            missing = missing_video_packages("csv")
-            if missing:
-                raise UsageError(
-                    f'error: --video needs {" and ".join(missing)}: pip install -e ".[video]"'
-                )
+        if args.video is not None:  # before anything is written
+            require_mp4_writer()
             check_rendering(run.env_name)
     except (UsageError, RunLoadError, VideoUnavailable) as err:
         message = str(err)

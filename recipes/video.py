@@ -153,13 +153,18 @@ def record_episodes(
     return [np.stack(f) for f in frames], fps
 
 
-def write_mp4(path: str | Path, frames: np.ndarray, fps: int) -> Path:
-    """Writes ``[T, H, W, 3]`` uint8 frames to an H.264 MP4 (imageio-ffmpeg)."""
+def require_mp4_writer() -> None:
+    """Raises :class:`VideoUnavailable` (one line) unless imageio and imageio-ffmpeg are here."""
     missing = missing_video_packages("csv")
     if missing:
         raise VideoUnavailable(
             f'writing MP4 files needs {" and ".join(missing)}: pip install -e ".[video]".'
         )
+
+
+def write_mp4(path: str | Path, frames: np.ndarray, fps: int) -> Path:
+    """Writes ``[T, H, W, 3]`` uint8 frames to an H.264 MP4 (imageio-ffmpeg)."""
+    require_mp4_writer()
     import imageio.v2 as imageio
 
     path = Path(path)
