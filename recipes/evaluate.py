@@ -30,9 +30,8 @@ import torch
 from scipy import stats
 from tqdm import tqdm
 
-from recipes.evaluation import episode_blocks
+from recipes.evaluation import episode_blocks, run_block
 from recipes.export import export_policy
-from recipes.factories import evaluate_episodes
 from recipes.trained import RunLoadError, TrainedRun, load_run
 from recipes.video import (
     VideoUnavailable,
@@ -130,7 +129,6 @@ def run_episodes(run: TrainedRun, episodes: int, horizon: int, seed: int):
     torch.set_num_threads(1)  # per-step forwards are small (as in the recipe's evaluation)
     try:
         for start, stop in blocks:
-            env = run.make_env(stop - start, horizon, seed=seed + start)
             steps = -1  # the first call is the reset
 
             def progress(active: torch.Tensor, before: int = finished, size: int = stop - start):
@@ -140,10 +138,9 @@ def run_episodes(run: TrainedRun, episodes: int, horizon: int, seed: int):
                     bar.update(1)
                     bar.set_postfix(finished=f"{before + size - int(active.sum())}/{episodes}")
 
-            try:
-                results.append(evaluate_episodes(env, run.actor, horizon, on_step=progress))
-            finally:
-                env.close()
+            results.append(
+                run_block(run.env_name, run.actor, start, stop, horizon, seed, on_step=progress)
+            )
             finished += stop - start
             bar.update(horizon - steps)  # a block whose episodes all ended before the horizon
     finally:

@@ -19,7 +19,7 @@ from concurrent.futures import Future, ProcessPoolExecutor
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from recipes.factories import evaluate, make_env, make_models
+from recipes.factories import evaluate_episodes, make_env, make_models
 
 _WORKER_ACTOR = None  # the worker process's copy of the actor, built by its warm-up
 # the test episodes' seeds lie this far from the training seed, so that no test episode starts
@@ -39,10 +39,14 @@ def episode_blocks(episodes: int, workers: int) -> list[tuple[int, int]]:
     return list(zip(bounds[:-1], bounds[1:]))
 
 
-def _run_block(cfg, actor, start: int, stop: int, horizon: int, seed: int) -> torch.Tensor:
-    env = make_env(cfg.env.name, stop - start, horizon, seed=seed + start)
+def run_block(
+    env_name: str, actor, start: int, stop: int, horizon: int, seed: int, *, on_step=None
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(returns, lengths)`` of test episodes ``[start, stop)`` side by side, sub-env ``i``
+    seeded ``seed + start + i`` (``on_step``: as for :func:`recipes.factories.evaluate_episodes`)."""
+    env = make_env(env_name, stop - start, horizon, seed=seed + start)
     try:
-        return evaluate(env, actor, horizon)
+        return evaluate_episodes(env, actor, horizon, on_step=on_step)
     finally:
         env.close()
 
@@ -72,7 +76,7 @@ def _worker_actor(config: dict):
 def _worker_block(config: dict, actor_state: dict, start: int, stop: int, horizon: int, seed: int):
     cfg, actor = _worker_actor(config)
     actor.load_state_dict(actor_state)
-    return _run_block(cfg, actor, start, stop, horizon, seed)
+    return run_block(cfg.env.name, actor, start, stop, horizon, seed)[0]
 
 
 def _warm_up(config: dict) -> None:
@@ -128,7 +132,7 @@ class Evaluator:
         threads = torch.get_num_threads()
         torch.set_num_threads(1)
         try:
-            returns = [_run_block(self.cfg, self._actor, *first, horizon, self.seed)]
+            returns = [run_block(self.cfg.env.name, self._actor, *first, horizon, self.seed)[0]]
             returns += [f.result() for f in futures]
         finally:
             torch.set_num_threads(threads)

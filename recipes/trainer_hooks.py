@@ -4,7 +4,7 @@
 (``train_return``, ``train_episodes``), read from ``("next", "episode_reward")``, which the
 project's env keeps as TorchRL's ``RewardSum`` does. :class:`TestEpisodes` runs deterministic
 test episodes every ``interval`` frames and at the end, with the code of
-``recipes/evaluate.py`` (``recipes.factories.evaluate``), logs ``test_return_mean`` /
+``recipes/evaluate.py`` (``recipes.evaluation.run_block``), logs ``test_return_mean`` /
 ``test_return_std`` and appends the rows to ``RUN_DIR/test.csv`` in the recipe's columns. Both
 are ``TrainerHookBase`` hooks: ``trainer.hooks`` in ``configs/ppo_ue_trainer.yaml`` lists them.
 """
@@ -18,8 +18,7 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.trainers import TrainerHookBase
 
-from recipes.evaluation import first_test_seed
-from recipes.factories import evaluate, make_env
+from recipes.evaluation import first_test_seed, run_block
 from recipes.run_io import CSVTable
 
 
@@ -92,11 +91,9 @@ class TestEpisodes(TrainerHookBase):
             return None
         while self.next_test <= frames:
             self.next_test += self.interval
-        env = make_env(self.env_name, self.episodes, self.max_steps, seed=self.seed)
-        try:
-            returns = evaluate(env, trainer.gate.actor, self.max_steps)
-        finally:
-            env.close()
+        returns = run_block(
+            self.env_name, trainer.gate.actor, 0, self.episodes, self.max_steps, self.seed
+        )[0]
         row = {
             "frames": frames,
             "test_return_mean": returns.mean().item(),
