@@ -129,6 +129,9 @@ def run(cfg: DictConfig) -> None:
     # In a sweep one failed run must not stop the others: it leaves a FAILED marker, which
     # recipes/analysis/report.py lists, and the launcher moves on. A run whose directory another live
     # process holds is skipped: that process owns the directory, nothing is written there.
+    # An exit the run did not ask for is no failure and goes on up: Ctrl-C, or submitit's
+    # handler of Slurm's pre-emption / time-limit signal, which requeues the job and exits (the
+    # requeued job resumes from the checkpoint, resume=auto).
     try:
         train(cfg, run_dir)
     except RunInUse:
@@ -136,7 +139,9 @@ def run(cfg: DictConfig) -> None:
     except BaseException as err:  # noqa: BLE001 - SystemExit from fail() included
         if isinstance(err, SystemExit) and err.code in (0, None):
             return
-        if isinstance(err, KeyboardInterrupt):
+        if isinstance(err, KeyboardInterrupt) or (
+            isinstance(err, SystemExit) and not isinstance(err, RunFailed)
+        ):
             raise
         run_dir.mkdir(parents=True, exist_ok=True)
         detail = err.message if isinstance(err, RunFailed) else traceback.format_exc()

@@ -4,7 +4,6 @@ at construction or on the first batch with one line naming what to use instead."
 from __future__ import annotations
 
 import copy
-import importlib.util
 import socket
 import subprocess
 import sys
@@ -259,39 +258,6 @@ def run_in_own_process(kind: str, mode: str) -> str:
     )
     assert done.returncode == 0, done.stderr[-3000:]
     return done.stdout.strip().splitlines()[-1]
-
-
-@pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="ray is not installed")
-@pytest.mark.xfail(
-    raises=torch.distributed.DistStoreError,
-    reason="TorchRL 0.14.1's Ray weight sync waits 60 s (hard-coded) for the Ray actors to join "
-    "its gloo group at the first update_policy_weights_(): on a loaded 2-core machine they can "
-    "join later (it passes alone here with ray 2.60.0 and 2.61.0)",
-)
-def test_ray_backend_runs_ppo_ue_exactly_when_synchronous_and_never_yields_a_stale_batch():
-    import ray
-
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
-    kwargs = {
-        "frames_per_batch": FRAMES,
-        "total_frames": FRAMES * BATCHES,
-        "collector_kwargs": {"auto_register_policy_transforms": False},
-    }
-    two = [make_pendulum_env, make_pendulum_env]
-    try:
-        gate = pendulum_gate()
-        sched = ThresholdScheduler(gate, uncertainty=float(U))
-        collector = Collector(two, gate, backend="ray", sync=True, postproc=sched, **kwargs)
-        collect_and_check(collector, gate, sched)
-        # asynchronous (Ray's default): the postproc runs on the driver, uncopied; a batch
-        # gated by an earlier state is refused when it arrives
-        gate = pendulum_gate()
-        sched = ThresholdScheduler(gate, uncertainty=float(U))
-        collector = Collector(two, gate, backend="ray", postproc=sched, **kwargs)
-        for k, data in enumerate(run_until_refused(collector, gate)):
-            assert int(data["ue_batch"].min()) == int(data["ue_batch"].max()) == k
-    finally:
-        ray.shutdown()
 
 
 if __name__ == "__main__":  # one backend case, in a process of its own

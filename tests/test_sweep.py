@@ -1,11 +1,18 @@
-"""Hydra multirun sweeps of the recipe: joblib (default launcher of paper_sweep) and submitit."""
+"""Hydra multirun sweeps of the recipe: joblib (the studies' default launcher), submitit (local, and
+Slurm's pre-emption path through it) and the launcher configs of the studies."""
 
 from __future__ import annotations
 
+import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
+import yaml
+
+from recipes.run_lock import LOCK_FILE
 from tests.recipe_helpers import RECIPE, ROOT, read_csv
 
 TINY = ("experiment=smoke", "collector.total_frames=512", "eval.interval=512",
@@ -129,3 +136,53 @@ def test_standard_sweep_writes_one_folder_per_task(tmp_path):
         run = tmp_path / task / "u0.96_seed0"
         assert [int(r["frames"]) for r in read_csv(run / "metrics.csv")] == [128, 256]
         assert f"name: {env}" in (run / "config.yaml").read_text()
+
+
+def test_submitit_job_preempted_mid_run_is_requeued_and_resumes(tmp_path):
+    """Slurm's pre-emption path, run here through submitit_local: the job gets USR2 (what
+    Slurm sends before pre-empting or at its time limit), submitit checkpoints the launcher and
+    requeues the job, and the requeued job resumes the run from its checkpoint (resume=auto)."""
+    run = tmp_path / "u0.96_seed0"
+    cmd = [sys.executable, str(RECIPE), "-m", *TINY, "collector.total_frames=6144",
+           "checkpoint.interval=256", "eval.interval=1000000", f"hydra.sweep.dir={tmp_path}",
+           "hydra/launcher=submitit_local", "hydra.launcher.timeout_min=10", "seed=0",
+           "ue.uncertainty=0.96"]  # fmt: skip
+    sweep_proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 300
+        while not (run / "metrics.csv").exists() or len(read_csv(run / "metrics.csv")) < 2:
+            assert sweep_proc.poll() is None, sweep_proc.communicate()[1][-3000:]
+            assert time.monotonic() < deadline, "the job did not reach its second iteration"
+            time.sleep(0.05)
+        trainer = int((run / LOCK_FILE).read_text())  # the job's process holds the run's lock
+        os.kill(trainer, signal.SIGUSR2)
+        _, err = sweep_proc.communicate(timeout=300)
+    finally:
+        sweep_proc.kill()
+    assert sweep_proc.returncode == 0, err[-3000:]
+    assert not (run / "FAILED").exists()
+    metrics = read_csv(run / "metrics.csv")
+    assert [int(r["iteration"]) for r in metrics] == list(range(1, 25))  # contiguous
+    # one launch, two starts of the run: submitit restarted the job, which resumed mid-run
+    starts = read_csv(run / "provenance.csv")
+    assert len(starts) == 2 and 0 < int(starts[1]["frames"]) < 6144
+    assert read_csv(run / "test.csv")[-1]["frames"] == "6144"
+
+
+def launcher_config(*overrides: str) -> dict:
+    cmd = [sys.executable, str(RECIPE), *overrides, "--cfg", "hydra", "-p", "hydra.launcher"]
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return yaml.safe_load(proc.stdout)
+
+
+def test_the_studies_take_the_slurm_and_ray_launchers_whole():
+    """The sweeps' joblib default (n_jobs) does not leak into another launcher's node."""
+    slurm = launcher_config("experiment=standard_sweep", "hydra/launcher=slurm_study")
+    assert slurm["_target_"].endswith("SlurmLauncher") and "n_jobs" not in slurm
+    assert (slurm["cpus_per_task"], slurm["tasks_per_node"], slurm["nodes"]) == (1, 1, 1)
+    assert slurm["max_num_timeout"] >= 1 and slurm["additional_parameters"] == {"requeue": True}
+    assert slurm["signal_delay_s"] >= 60 and slurm["timeout_min"] >= 60 and slurm["mem_gb"] >= 2
+    ray = launcher_config("experiment=paper_sweep", "hydra/launcher=ray_cluster")
+    assert ray["_target_"].endswith("RayLauncher") and "n_jobs" not in ray
+    assert ray["ray"]["remote"] == {"num_cpus": 1, "max_retries": 0}

@@ -1,11 +1,11 @@
 # @package _global_
 # The paper's sensitivity study: Walker2d-v5, Table 1 settings, 6 values of U x 10 seeds.
 #   python recipes/ppo_ue.py -m experiment=paper_sweep
-#   python recipes/ppo_ue.py -m experiment=paper_sweep hydra/launcher=submitit_slurm   # on Slurm
+#   python recipes/ppo_ue.py -m experiment=paper_sweep hydra/launcher=slurm_study   # on Slurm
 # Re-launching skips finished runs and resumes unfinished ones (resume: auto).
 defaults:
   - paper
-  - override /hydra/launcher: joblib
+  - override /hydra/launcher: joblib_cores   # joblib, n_jobs = the available cores
 
 resume: auto
 collector:
@@ -31,5 +31,3 @@ hydra:
     params:
       seed: range(10)   # outermost: a partial sweep covers every U evenly
       ue.uncertainty: 0.8,0.9,0.96,0.98,0.99,1.0
-  launcher:
-    n_jobs: ${cores:}   # one run per available core

@@ -2,12 +2,12 @@
 # The standard-PPO study: experiment=standard on the five MuJoCo v5 tasks x 3 values of U x seeds.
 #   python -m recipes.ppo_ue -m experiment=standard_sweep
 #   python -m recipes.ppo_ue -m experiment=standard_sweep seed='range(5,10)'     # seeds 5-9
-#   python -m recipes.ppo_ue -m experiment=standard_sweep hydra/launcher=submitit_slurm   # on Slurm
+#   python -m recipes.ppo_ue -m experiment=standard_sweep hydra/launcher=slurm_study   # on Slurm
 # Re-launching skips finished runs and resumes unfinished ones (resume: auto); a failed run leaves
 # a FAILED file and the sweep goes on.
 defaults:
   - standard
-  - override /hydra/launcher: joblib
+  - override /hydra/launcher: joblib_cores   # joblib, n_jobs = the available cores
 
 resume: auto
 collector:
@@ -31,5 +31,3 @@ hydra:
       seed: range(5)    # outermost: a partial sweep covers every cell evenly
       env: hopper,walker2d,halfcheetah,ant,humanoid
       ue.uncertainty: 1.0,0.99,0.96
-  launcher:
-    n_jobs: ${cores:}   # one run per available core
