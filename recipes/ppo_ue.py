@@ -28,7 +28,6 @@ import copy
 import math
 import sys
 import time
-import traceback
 from pathlib import Path
 
 import hydra
@@ -50,6 +49,7 @@ from recipes.factories import (
 )
 from recipes.guards import NonFiniteError, require_finite
 from recipes.quiet import silence_known_noise
+from recipes.run_exit import FAILED, fail, hold, sweep_job
 from recipes.run_io import (
     CheckpointError,
     CSVTable,
@@ -61,7 +61,6 @@ from recipes.run_io import (
     save_checkpoint,
     set_rng_state,
 )
-from recipes.run_lock import LOCK_FILE, RunLock, RunLocked
 from recipes.trained import next_commands
 from recipes.update import make_optimizer, make_update, set_lr
 from recipes.video import VideoUnavailable, check_rendering, log_clip, make_logger, record_episodes
@@ -69,7 +68,6 @@ from torchrl_ue import ThresholdScheduler, UncertaintyGate
 
 CONFIGS = str(Path(__file__).resolve().parents[1] / "configs")
 CHECKPOINT = "checkpoint.pt"
-FAILED = "FAILED"
 
 
 def minibatches(flat, size: int):
@@ -79,28 +77,6 @@ def minibatches(flat, size: int):
         return
     for idx in torch.randperm(flat.numel(), device=flat.device).split(size):
         yield flat[idx]
-
-
-class RunFailed(SystemExit):
-    """The exit of a run stopped with a one-line message (config error, bad checkpoint, NaN)."""
-
-    def __init__(self, status: int, message: str) -> None:
-        super().__init__(status)
-        self.message = message
-
-
-class RunInUse(RunFailed):
-    """The exit of a start refused because another live process holds the run directory."""
-
-
-def fail(message, run_dir: Path, status: int = 2) -> None:
-    """One line on stderr and an exit status; removes the run dir if Hydra just made it empty
-    (but for this process's lock file)."""
-    if run_dir.is_dir() and {p.name for p in run_dir.iterdir()} <= {LOCK_FILE}:
-        (run_dir / LOCK_FILE).unlink(missing_ok=True)
-        run_dir.rmdir()
-    print(message, file=sys.stderr)
-    raise RunFailed(status, str(message))
 
 
 def main() -> None:
@@ -126,27 +102,7 @@ def run(cfg: DictConfig) -> None:
     if HydraConfig.get().mode != RunMode.MULTIRUN:
         train(cfg, run_dir)
         return
-    # In a sweep one failed run must not stop the others: it leaves a FAILED marker, which
-    # recipes/analysis/report.py lists, and the launcher moves on. A run whose directory another live
-    # process holds is skipped: that process owns the directory, nothing is written there.
-    # An exit the run did not ask for is no failure and goes on up: Ctrl-C, or submitit's
-    # handler of Slurm's pre-emption / time-limit signal, which requeues the job and exits (the
-    # requeued job resumes from the checkpoint, resume=auto).
-    try:
-        train(cfg, run_dir)
-    except RunInUse:
-        print(f"run {run_dir} skipped: in use by another process", file=sys.stderr)
-    except BaseException as err:  # noqa: BLE001 - SystemExit from fail() included
-        if isinstance(err, SystemExit) and err.code in (0, None):
-            return
-        if isinstance(err, KeyboardInterrupt) or (
-            isinstance(err, SystemExit) and not isinstance(err, RunFailed)
-        ):
-            raise
-        run_dir.mkdir(parents=True, exist_ok=True)
-        detail = err.message if isinstance(err, RunFailed) else traceback.format_exc()
-        (run_dir / FAILED).write_text(f"{detail}\n")
-        print(f"run {run_dir} failed: {detail.strip().splitlines()[-1]}", file=sys.stderr)
+    sweep_job(train, cfg, run_dir)
 
 
 def train(cfg: DictConfig, run_dir: Path) -> None:
@@ -155,16 +111,8 @@ def train(cfg: DictConfig, run_dir: Path) -> None:
         validate(cfg)
     except ConfigError as err:
         fail(err, run_dir)
-    lock = RunLock(run_dir)
-    try:
-        lock.acquire()  # before anything in the run dir is read
-    except RunLocked as err:
-        print(err, file=sys.stderr)
-        raise RunInUse(2, str(err)) from None
-    try:
+    with hold(run_dir):  # before anything in the run dir is read
         _train(cfg, run_dir)
-    finally:
-        lock.release()
 
 
 def _train(cfg: DictConfig, run_dir: Path) -> None:

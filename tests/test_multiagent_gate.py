@@ -218,3 +218,34 @@ def test_uncertainty_one_on_vmas_is_the_bare_actor_bit_for_bit():
             ("next", "agents", "reward"),
         ):
             assert torch.equal(a[key], b[key]), key
+
+
+def test_the_scheduler_and_agent_dones_compose_in_either_order():
+    """The collector's postproc of the multi-agent recipe: the env's done flags expanded to the
+    agents (AgentDones) and the scheduler, in a Compose; neither reads what the other writes,
+    so both orders give the same batches and thresholds."""
+    from torchrl.envs import Compose
+
+    from recipes.agent_dones import AgentDones
+
+    runs = []
+    for order in ("dones first", "scheduler first"):
+        env = navigation()
+        gate = UncertaintyGate(vmas_actor(env, True))
+        env.close()
+        scheduler = ThresholdScheduler(gate, uncertainty=0.6)
+        dones = AgentDones(("agents", "reward"), ("done", "terminated"))
+        parts = (dones, scheduler) if order == "dones first" else (scheduler, dones)
+        batches = collect(gate, Compose(*parts))  # 4 envs x 20 steps: each episode ends
+        runs.append((batches, gate.tau.item()))
+        for data in batches:
+            shape = data["next", "agents", "reward"].shape
+            for key in ("done", "terminated"):
+                flags = data["next", "agents", key]
+                assert flags.shape == shape
+                assert torch.equal(flags, data["next", key].unsqueeze(-2).expand(shape))
+            assert data["next", "agents", "done"].any()  # the episodes end in the batch
+    (first, tau_first), (second, tau_second) = runs
+    assert tau_first == tau_second > 0
+    for a, b in zip(first, second, strict=True):
+        assert (a == b).all()

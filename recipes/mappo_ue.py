@@ -1,0 +1,322 @@
+"""PPO-UE in TorchRL's multi-agent PPO (MAPPO / IPPO) on VMAS.
+
+    python recipes/mappo_ue.py                                 # MAPPO-UE on navigation, U = 0.96
+    python recipes/mappo_ue.py model.algorithm=ippo            # IPPO-UE
+    python recipes/mappo_ue.py ue.uncertainty=1.0              # plain MAPPO, exactly
+    python recipes/mappo_ue.py hydra.run.dir=DIR resume=true   # continue a run from its checkpoint
+
+Shaped like TorchRL's ``sota-implementations/multiagent/mappo_ippo.py``: a ``VmasEnv``, a
+``MultiAgentMLP`` actor and critic, a ``Collector`` whose ``postproc`` expands the env's done
+flags to the agents (:class:`recipes.agent_dones.AgentDones`) and runs the gate's
+``ThresholdScheduler``, ``ClipPPOLoss`` on the agents' keys with its GAE, epochs of minibatches
+from a ``ReplayBuffer``. The gate makes one explore decision per (env, agent) state and ranks
+τ over the batch's agent states (docs/algorithm.md, rule 14). The run directory holds
+``config.yaml``, ``metrics.csv`` (PU and τ per iteration), ``test.csv``, ``provenance.csv`` and
+``checkpoint.pt``, as recipes/ppo_ue.py's does.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+
+import hydra
+import torch
+from hydra.core.hydra_config import HydraConfig
+from hydra.types import RunMode
+from omegaconf import DictConfig, OmegaConf
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, ReplayBuffer
+from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
+from torchrl.envs import Compose
+from torchrl.objectives import ClipPPOLoss, ValueEstimators
+from tqdm import tqdm
+
+from recipes.agent_dones import AgentDones
+from recipes.config_checks import ConfigError
+from recipes.evaluation import first_test_seed
+from recipes.guards import NonFiniteError, require_finite
+from recipes.mappo_checks import validate_mappo
+from recipes.quiet import silence_known_noise
+from recipes.run_exit import FAILED, fail, hold, sweep_job
+from recipes.run_io import (
+    CheckpointError,
+    CSVTable,
+    load_checkpoint,
+    provenance,
+    rng_state,
+    save_checkpoint,
+    set_rng_state,
+)
+from recipes.vmas_factories import TestEpisodes, episode_returns, make_env, make_models
+from torchrl_ue import ThresholdScheduler, UncertaintyGate
+
+CONFIGS = str(Path(__file__).resolve().parents[1] / "configs")
+CHECKPOINT = "checkpoint.pt"
+# what a checkpoint's networks and buffers are shaped by: a resume must agree on each
+STRUCTURAL_KEYS = ("env.name", "env.n_agents", "model", "collector.frames_per_batch", "ue.gate")
+
+
+@hydra.main(config_path=CONFIGS, config_name="mappo_ue", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    """One run, or one run of a sweep (Hydra composes ``cfg``)."""
+    run_dir = Path(HydraConfig.get().runtime.output_dir)
+    if HydraConfig.get().mode == RunMode.MULTIRUN:
+        sweep_job(train, cfg, run_dir)
+    else:
+        train(cfg, run_dir)
+
+
+def train(cfg: DictConfig, run_dir: Path) -> None:
+    silence_known_noise()
+    try:
+        validate_mappo(cfg)
+    except ConfigError as err:
+        fail(err, run_dir)
+    with hold(run_dir):  # before anything in the run dir is read
+        _train(cfg, run_dir)
+
+
+def _resume_state(cfg: DictConfig, run_dir: Path) -> dict | None:
+    """The checkpoint to continue from (None: a fresh run), vetted before anything changes;
+    exits (status 0) when the run is already complete."""
+    has_checkpoint = (run_dir / CHECKPOINT).exists()
+    if cfg.resume is False and has_checkpoint:
+        fail(
+            ConfigError("resume", False, f"{run_dir} already holds a run; pass resume=true"),
+            run_dir,
+        )
+    if cfg.resume is True and not has_checkpoint:
+        fail(
+            ConfigError("resume", True, f"{run_dir} holds no {CHECKPOINT} to resume from"), run_dir
+        )
+    if not (has_checkpoint and cfg.resume):
+        return None
+    try:
+        state = load_checkpoint(run_dir / CHECKPOINT)
+        saved = state.get("config", {})
+        for key in STRUCTURAL_KEYS:
+            if OmegaConf.select(OmegaConf.create(saved), key) != OmegaConf.select(cfg, key):
+                raise CheckpointError(f"the checkpoint was written with another {key}")
+    except CheckpointError as err:
+        fail(f"error: cannot resume from {run_dir / CHECKPOINT}: {err}", run_dir)
+    if state["frames"] >= cfg.collector.total_frames:
+        print(f"{run_dir}: already complete ({state['frames']} frames), nothing to do")
+        raise SystemExit(0)
+    return state
+
+
+def _train(cfg: DictConfig, run_dir: Path) -> None:
+    state = _resume_state(cfg, run_dir)
+    (run_dir / FAILED).unlink(missing_ok=True)
+    torch.set_num_threads(int(cfg.threads))
+    torch.manual_seed(cfg.seed)
+    OmegaConf.save(cfg, run_dir / "config.yaml", resolve=True)
+    batch_size = int(cfg.collector.frames_per_batch)
+    frames, iteration, wall_before = 0, 0, 0.0
+    if state is not None:
+        frames, iteration, wall_before = state["frames"], state["iteration"], state["wall_time"]
+    num_envs = batch_size // int(cfg.env.max_steps)
+    env = make_env(cfg.env, num_envs, seed=cfg.seed + iteration)  # a resume: other env seeds
+
+    # ---- models, gate, loss -------------------------------------------------------------
+    actor, critic = make_models(cfg, env)
+    gate = scheduler = None
+    if cfg.ue.gate:
+        gate = UncertaintyGate(actor, eps=cfg.ue.eps)
+        scheduler = ThresholdScheduler(gate, uncertainty=cfg.ue.uncertainty)
+    loss_module = ClipPPOLoss(
+        actor_network=actor,  # the bare actor: the gate stays on the collector
+        critic_network=critic,
+        clip_epsilon=cfg.loss.clip_epsilon,
+        entropy_coeff=cfg.loss.entropy_coeff,
+        normalize_advantage=False,
+    )
+    loss_module.set_keys(
+        reward=env.reward_key,
+        action=env.action_key,
+        sample_log_prob=("agents", "action_log_prob"),
+        value=("agents", "state_value"),
+        done=("agents", "done"),
+        terminated=("agents", "terminated"),
+    )
+    loss_module.make_value_estimator(
+        ValueEstimators.GAE, gamma=cfg.loss.gamma, lmbda=cfg.loss.lmbda
+    )
+    optim = torch.optim.Adam(loss_module.parameters(), lr=cfg.optim.lr)
+    buffer = ReplayBuffer(
+        storage=LazyTensorStorage(batch_size),
+        sampler=SamplerWithoutReplacement(),
+        batch_size=int(cfg.optim.minibatch_size),
+    )
+
+    # ---- resume -------------------------------------------------------------------------
+    metrics, tests = CSVTable(run_dir / "metrics.csv"), CSVTable(run_dir / "test.csv")
+    starts = CSVTable(run_dir / "provenance.csv")
+    next_eval, next_ckpt = cfg.eval.interval, cfg.checkpoint.interval
+    if state is None:
+        metrics.clear()
+        tests.clear()
+        starts.clear()
+    else:
+        try:
+            (gate or actor).load_state_dict(state["policy"])
+            critic.load_state_dict(state["critic"])
+            optim.load_state_dict(state["optim"])
+            if scheduler is not None:
+                scheduler.load_state_dict(state["scheduler"])
+        except (KeyError, RuntimeError, ValueError) as err:
+            fail(f"error: cannot resume from {run_dir / CHECKPOINT}: {err}", run_dir)
+        next_eval, next_ckpt = state["next_eval"], state["next_ckpt"]
+        metrics.truncate("iteration", iteration)
+        tests.truncate("frames", frames)
+    starts.write(provenance(frames))
+
+    # the collector's postproc: the done flags to the agents, then the scheduler (PU_k,
+    # tau_{k+1} ranked from the batch's agent states, snapshot of theta_k); either order works
+    expand_and_schedule = Compose(
+        AgentDones(env.reward_key, ("done", "terminated")),
+        *([scheduler] if scheduler is not None else []),
+    )
+
+    def postproc(batch):
+        """Stop at a non-finite value before the update, then ``expand_and_schedule``."""
+        require_finite(iteration + 1, "observations", batch["agents", "observation"])
+        require_finite(iteration + 1, "rewards", batch.get(("next", *env.reward_key)))
+        if gate is not None:
+            require_finite(iteration + 1, "action distance ratios", batch[gate.ratio_key])
+        return expand_and_schedule(batch)
+
+    total = int(cfg.collector.total_frames)
+    collector = Collector(
+        env,
+        gate or actor,
+        frames_per_batch=batch_size,
+        total_frames=batch_size * math.ceil((total - frames) / batch_size),
+        postproc=postproc,
+        auto_register_policy_transforms=False,  # the actor needs no env transform
+    )
+    # after construction: the collector runs its policy once there, where the gate samples
+    # and the bare actor does not; seeded here, U = 1 and no gate draw the same numbers
+    torch.manual_seed(cfg.seed + iteration)
+    if state is not None:
+        set_rng_state(state["rng"])
+    test_episodes = TestEpisodes(cfg.env, cfg.eval.episodes, first_test_seed(cfg.seed))
+
+    def checkpoint() -> None:
+        save_checkpoint(
+            run_dir / CHECKPOINT,
+            {
+                "frames": frames,
+                "iteration": iteration,
+                "wall_time": wall_before + time.perf_counter() - start,
+                "next_eval": next_eval,
+                "next_ckpt": next_ckpt,
+                "policy": (gate or actor).state_dict(),
+                "critic": critic.state_dict(),
+                "optim": optim.state_dict(),
+                "scheduler": scheduler.state_dict() if scheduler is not None else None,
+                "rng": rng_state(),
+                "config": OmegaConf.to_container(cfg, resolve=True),
+            },
+        )
+
+    # ---- training loop ------------------------------------------------------------------
+    bar = tqdm(total=total, initial=frames, unit="frames", dynamic_ncols=True)
+    start = tick = time.perf_counter()
+    try:
+        for data in collector:
+            collected = time.perf_counter()
+            iteration += 1
+            frames += data.numel()
+            returns = episode_returns(data)
+            with torch.no_grad():
+                loss_module.value_estimator(
+                    data,
+                    params=loss_module.critic_network_params,
+                    target_params=loss_module.target_critic_network_params,
+                )
+            buffer.extend(data.reshape(-1))
+            sums: dict[str, float] = {}
+            steps = 0
+            for _ in range(cfg.optim.epochs):
+                for _ in range(batch_size // cfg.optim.minibatch_size):
+                    terms = loss_module(buffer.sample())
+                    loss = terms["loss_objective"] + terms["loss_critic"] + terms["loss_entropy"]
+                    require_finite(iteration, "loss", loss)
+                    loss.backward()
+                    torch.nn.utils.clip_grad_norm_(
+                        loss_module.parameters(), cfg.optim.max_grad_norm
+                    )
+                    optim.step()
+                    optim.zero_grad()
+                    for key in ("loss_objective", "loss_critic", "loss_entropy", "entropy"):
+                        sums[key] = sums.get(key, 0.0) + terms[key].item()
+                    steps += 1
+            updated = time.perf_counter()
+            collector.update_policy_weights_()
+
+            now = time.perf_counter()
+            stats = scheduler.stats if scheduler is not None else {}
+            row = {
+                "iteration": iteration,
+                "frames": frames,
+                "train_return": returns.mean().item() if returns.numel() else math.nan,
+                "train_episodes": returns.numel(),
+                **{
+                    key: stats.get(key, math.nan)
+                    for key in (
+                        "uncertainty",
+                        "tau",
+                        "next_tau",
+                        "posterior_uncertainty",
+                        "explore_fraction",
+                        "ratio_median",
+                        "ratio_q90",
+                    )
+                },  # fmt: skip
+                **{key: value / steps for key, value in sorted(sums.items())},
+                "lr": optim.param_groups[0]["lr"],
+                "fps": data.numel() / (now - tick),
+                "time_collect": collected - tick,
+                "time_update": updated - collected,
+                "wall_time": wall_before + now - start,
+            }
+            tick = now
+            metrics.write(row)
+            bar.update(data.numel())
+            bar.set_postfix(
+                ret=f"{row['train_return']:.3f}", pu=f"{row['posterior_uncertainty']:.3f}"
+            )
+
+            finished = frames >= total
+            if frames >= next_eval or finished:
+                test = test_episodes(actor)
+                tests.write({
+                    "frames": frames,
+                    "test_return_mean": test.mean().item(),
+                    "test_return_std": test.std().item() if test.numel() > 1 else 0.0,
+                    "test_episodes": test.numel(),
+                    "horizon": int(cfg.eval.max_steps),
+                })  # fmt: skip
+                bar.write(f"frames {frames}: test return {test.mean():.3f} ± {test.std():.3f}")
+                while next_eval <= frames:
+                    next_eval += cfg.eval.interval
+            if frames >= next_ckpt or finished:
+                while next_ckpt <= frames:
+                    next_ckpt += cfg.checkpoint.interval
+                checkpoint()
+            if finished:
+                break
+    except NonFiniteError as err:
+        fail(err, run_dir, status=3)
+    finally:
+        bar.close()
+        collector.shutdown()
+    print(f"run finished: {run_dir} (metrics.csv, test.csv, checkpoint.pt)")
+    print(f"  plot: python recipes/analysis/plot_run.py {run_dir}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,79 @@
+"""How a training run ends, shared by the recipes: a one-line failure with an exit status, the
+run directory held by one process, and a sweep job that records its failure and lets the
+others run."""
+
+from __future__ import annotations
+
+import contextlib
+import sys
+import traceback
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+from recipes.run_lock import LOCK_FILE, RunLock, RunLocked
+
+FAILED = "FAILED"
+
+
+class RunFailed(SystemExit):
+    """The exit of a run stopped with a one-line message (config error, bad checkpoint, NaN)."""
+
+    def __init__(self, status: int, message: str) -> None:
+        super().__init__(status)
+        self.message = message
+
+
+class RunInUse(RunFailed):
+    """The exit of a start refused because another live process holds the run directory."""
+
+
+def fail(message, run_dir: Path, status: int = 2) -> None:
+    """One line on stderr and an exit status; removes the run dir if Hydra just made it empty
+    (but for this process's lock file)."""
+    if run_dir.is_dir() and {p.name for p in run_dir.iterdir()} <= {LOCK_FILE}:
+        (run_dir / LOCK_FILE).unlink(missing_ok=True)
+        run_dir.rmdir()
+    print(message, file=sys.stderr)
+    raise RunFailed(status, str(message))
+
+
+@contextlib.contextmanager
+def hold(run_dir: Path) -> Iterator[None]:
+    """The run directory's lock for the block, or :class:`RunInUse` (one line on stderr)."""
+    lock = RunLock(run_dir)
+    try:
+        lock.acquire()
+    except RunLocked as err:
+        print(err, file=sys.stderr)
+        raise RunInUse(2, str(err)) from None
+    try:
+        yield
+    finally:
+        lock.release()
+
+
+def sweep_job(train: Callable, cfg, run_dir: Path) -> None:
+    """``train(cfg, run_dir)`` as one job of a sweep.
+
+    One failed run must not stop the others: it leaves a FAILED marker, which
+    recipes/analysis/report.py lists, and the launcher moves on. A run whose directory another
+    live process holds is skipped: that process owns the directory, nothing is written there.
+    An exit the run did not ask for is no failure and goes on up: Ctrl-C, or submitit's handler
+    of Slurm's pre-emption / time-limit signal, which requeues the job and exits (the requeued
+    job resumes from the checkpoint, resume=auto).
+    """
+    try:
+        train(cfg, run_dir)
+    except RunInUse:
+        print(f"run {run_dir} skipped: in use by another process", file=sys.stderr)
+    except BaseException as err:  # noqa: BLE001 - SystemExit from fail() included
+        if isinstance(err, SystemExit) and err.code in (0, None):
+            return
+        if isinstance(err, KeyboardInterrupt) or (
+            isinstance(err, SystemExit) and not isinstance(err, RunFailed)
+        ):
+            raise
+        run_dir.mkdir(parents=True, exist_ok=True)
+        detail = err.message if isinstance(err, RunFailed) else traceback.format_exc()
+        (run_dir / FAILED).write_text(f"{detail}\n")
+        print(f"run {run_dir} failed: {detail.strip().splitlines()[-1]}", file=sys.stderr)

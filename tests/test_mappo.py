@@ -1,0 +1,157 @@
+"""recipes/mappo_ue.py: PPO-UE in TorchRL's MAPPO / IPPO on VMAS navigation, at tiny sizes."""
+
+from __future__ import annotations
+
+import contextlib
+import importlib.util
+import io
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from tests.recipe_helpers import ROOT, TIME_COLUMNS, read_csv
+
+pytestmark = [
+    pytest.mark.skipif(
+        importlib.util.find_spec("vmas") is None, reason="needs the multiagent extra"
+    ),
+    pytest.mark.xdist_group("mappo"),  # one worker: its runs are made once
+]
+
+MAPPO = ROOT / "recipes" / "mappo_ue.py"
+# 6 envs x 100 steps per batch, 3 batches; a test every 1,200 frames, a checkpoint every batch
+TINY = ("collector.frames_per_batch=600", "collector.total_frames=1800", "optim.epochs=2",
+        "optim.minibatch_size=200", "eval.episodes=2", "eval.interval=1200",
+        "checkpoint.interval=600", "model.hidden=[16]", "threads=1")  # fmt: skip
+UE_COLUMNS = {"uncertainty", "tau", "next_tau", "posterior_uncertainty", "explore_fraction",
+              "ratio_median", "ratio_q90"}  # fmt: skip
+
+
+def mappo_here(run_dir: Path, *overrides: str) -> subprocess.CompletedProcess:
+    """The recipe's Hydra app in this process; (exit status, stdout, stderr)."""
+    from recipes import mappo_ue
+
+    argv, sys.argv = sys.argv, [str(MAPPO), f"hydra.run.dir={run_dir}", *TINY, *overrides]
+    out, err, code = io.StringIO(), io.StringIO(), 0
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            mappo_ue.main()
+    except SystemExit as exit_info:
+        code = exit_info.code if isinstance(exit_info.code, int) else 1
+    finally:
+        sys.argv = argv
+    return subprocess.CompletedProcess(sys.argv, code, out.getvalue(), err.getvalue())
+
+
+def trained(run_dir: Path, *overrides: str) -> Path:
+    done = mappo_here(run_dir, *overrides)
+    assert done.returncode == 0, done.stderr[-3000:]
+    return run_dir
+
+
+@pytest.fixture(scope="module")
+def mappo_run(tmp_path_factory) -> Path:
+    return trained(tmp_path_factory.mktemp("mappo") / "run")
+
+
+def test_mappo_ue_trains_with_pu_and_tau_in_its_csv(mappo_run):
+    metrics = read_csv(mappo_run / "metrics.csv")
+    assert [int(r["iteration"]) for r in metrics] == [1, 2, 3]
+    assert [int(r["frames"]) for r in metrics] == [600, 1200, 1800]
+    for earlier, later in zip(metrics, metrics[1:]):  # tau_{k+1}, ranked from batch k, gates k+1
+        assert later["tau"] == earlier["next_tau"]
+    assert float(metrics[0]["tau"]) == 0.0  # rule 6: the first batch explores everywhere
+    assert float(metrics[-1]["tau"]) > 0.0  # from batch 3 on the gate engages
+    for row in metrics:
+        assert 0.0 <= float(row["posterior_uncertainty"]) <= 1.0
+        assert float(row["uncertainty"]) == 0.96 and int(row["train_episodes"]) == 6
+        assert math.isfinite(float(row["train_return"])) and float(row["loss_critic"]) > 0
+    tests = read_csv(mappo_run / "test.csv")
+    assert [(int(r["frames"]), int(r["test_episodes"]), int(r["horizon"])) for r in tests] == [
+        (1200, 2, 100),
+        (1800, 2, 100),
+    ]
+    state = torch.load(mappo_run / "checkpoint.pt", weights_only=False)
+    assert state["frames"] == 1800 and int(state["scheduler"]["k"]) == 3
+    assert float(state["policy"]["tau"]) == pytest.approx(float(metrics[-1]["next_tau"]), rel=1e-5)
+
+
+def test_u1_is_plain_mappo_bit_for_bit(mappo_run, tmp_path):
+    """U = 1 through the gate and the scheduler equals the recipe with neither."""
+    gated = trained(tmp_path / "u1", "ue.uncertainty=1.0")
+    plain = trained(tmp_path / "plain", "ue.gate=false")
+
+    def rows(run):
+        return [{k: v for k, v in r.items() if k not in TIME_COLUMNS | UE_COLUMNS}
+                for r in read_csv(run / "metrics.csv")]  # fmt: skip
+
+    assert rows(gated) == rows(plain)
+    assert read_csv(gated / "test.csv") == read_csv(plain / "test.csv")
+    assert all(r["tau"] == "nan" for r in read_csv(plain / "metrics.csv"))
+    assert rows(gated) != rows(mappo_run)  # and U = 0.96 is not plain MAPPO
+
+
+def test_ippo_with_per_agent_parameters_trains(tmp_path):
+    run = trained(tmp_path / "ippo", "model.algorithm=ippo", "model.share_params=false",
+                  "collector.total_frames=1200")  # fmt: skip
+    metrics = read_csv(run / "metrics.csv")
+    assert [int(r["frames"]) for r in metrics] == [600, 1200]
+    state = torch.load(run / "checkpoint.pt", weights_only=False)
+    # per-agent parameters: the MultiAgentMLP keeps one set per agent (3 agents)
+    weights = [v for k, v in state["policy"].items() if k.endswith("weight") and v.dim() == 3]
+    assert weights and all(w.shape[0] == 3 for w in weights)
+
+
+def test_a_run_resumes_from_its_checkpoint_with_contiguous_iterations(mappo_run, tmp_path):
+    run = trained(tmp_path / "run", "collector.total_frames=1200")
+    first = read_csv(run / "metrics.csv")
+    done = mappo_here(run, "resume=true")
+    assert done.returncode == 0, done.stderr[-3000:]
+    metrics = read_csv(run / "metrics.csv")
+    assert [int(r["iteration"]) for r in metrics] == [1, 2, 3]
+    assert metrics[:2] == first  # the rows up to the checkpoint are kept as they were
+    assert metrics[2]["tau"] == first[-1]["next_tau"]  # the gate state came back
+    assert [int(r["frames"]) for r in read_csv(run / "provenance.csv")] == [0, 1200]
+    # the first 2 iterations equal the uninterrupted run's (the resumed env restarts episodes)
+    uninterrupted = read_csv(mappo_run / "metrics.csv")
+    drop = TIME_COLUMNS
+    assert [{k: v for k, v in r.items() if k not in drop} for r in metrics[:2]] == [
+        {k: v for k, v in r.items() if k not in drop} for r in uninterrupted[:2]
+    ]
+    again = mappo_here(run, "resume=auto")
+    assert again.returncode == 0 and "already complete" in again.stdout
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ("env.name=nowhere", "env.name='nowhere' is invalid: one of balance,"),
+        ("collector.frames_per_batch=650", "a multiple of env.max_steps (100)"),
+        ("model.algorithm=qmix", "model.algorithm='qmix' is invalid: one of mappo, ippo"),
+        ("ue.uncertainty=1.5", "ue.uncertainty=1.5 is invalid: a number in [0, 1]"),
+    ],
+)
+def test_a_bad_value_is_one_line_exit_2_and_nothing_written(tmp_path, override, message):
+    run = tmp_path / "run"
+    done = mappo_here(run, override)
+    assert done.returncode == 2
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], done.stderr
+    assert not run.exists()
+
+
+def test_the_script_runs_on_its_own(tmp_path):
+    """As a user runs it: a process of its own, the end line says where the run is."""
+    run = tmp_path / "run"
+    proc = subprocess.run(
+        [sys.executable, str(MAPPO), f"hydra.run.dir={run}", *TINY, "collector.total_frames=600",
+         "eval.interval=600"],
+        cwd=ROOT, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert f"run finished: {run}" in proc.stdout
+    assert [int(r["frames"]) for r in read_csv(run / "test.csv")] == [600]
