@@ -43,6 +43,7 @@ from recipes.run_exit import FAILED, fail, hold, sweep_job
 from recipes.run_io import (
     CheckpointError,
     CSVTable,
+    finished_by_tables,
     load_checkpoint,
     provenance,
     rng_state,
@@ -91,6 +92,11 @@ def _resume_state(cfg: DictConfig, run_dir: Path) -> dict | None:
         fail(
             ConfigError("resume", True, f"{run_dir} holds no {CHECKPOINT} to resume from"), run_dir
         )
+    if cfg.resume == "auto" and not has_checkpoint:
+        # a committed study keeps its CSVs, not its checkpoints: complete by the CSVs is complete
+        if finished_by_tables(run_dir, cfg.collector.total_frames, [cfg.eval.max_steps]):
+            print(f"{run_dir}: already complete (by its CSVs), nothing to do")
+            raise SystemExit(0)
     if not (has_checkpoint and cfg.resume):
         return None
     try:

@@ -13,6 +13,8 @@ from torchrl.envs.libs.vmas import VmasEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import MultiAgentMLP, ProbabilisticActor, TanhNormal, ValueOperator
 
+from recipes.run_io import rng_state, set_rng_state
+
 EPISODE_REWARD = ("agents", "episode_reward")
 NEXT_EPISODE_REWARD = ("next", *EPISODE_REWARD)
 
@@ -87,7 +89,7 @@ def episode_returns(data) -> torch.Tensor:
 
 class TestEpisodes:
     """``episodes`` deterministic episodes of ``max_steps`` on VMAS envs seeded with
-    ``seed`` (the same episodes at every call); the global RNG is left as it was."""
+    ``seed`` (the same episodes at every call); the global generators are left as they were."""
 
     __test__ = False  # not a pytest class
 
@@ -95,15 +97,14 @@ class TestEpisodes:
         self.env_cfg, self.episodes, self.seed = env_cfg, int(episodes), int(seed)
 
     def __call__(self, actor) -> torch.Tensor:
-        with torch.random.fork_rng(), torch.no_grad():  # VMAS seeds torch's global RNG
-            env = make_env(self.env_cfg, self.episodes, self.seed)
-            try:
-                with set_exploration_type(ExplorationType.DETERMINISTIC):
-                    rollout = env.rollout(
-                        int(self.env_cfg.max_steps), actor, break_when_any_done=False
-                    )
-            finally:
-                env.close()
+        saved = rng_state()  # VMAS seeds torch's, numpy's and Python's global generators
+        env = make_env(self.env_cfg, self.episodes, self.seed)
+        try:
+            with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+                rollout = env.rollout(int(self.env_cfg.max_steps), actor, break_when_any_done=False)
+        finally:
+            env.close()
+            set_rng_state(saved)
         # each env's first episode: its return where it first ends (max_steps at the latest)
         first_end = rollout["next", "done"].squeeze(-1).int().argmax(dim=1)
         returns = rollout[NEXT_EPISODE_REWARD][torch.arange(self.episodes), first_end]

@@ -124,6 +124,10 @@ def test_a_run_resumes_from_its_checkpoint_with_contiguous_iterations(mappo_run,
     ]
     again = mappo_here(run, "resume=auto")
     assert again.returncode == 0 and "already complete" in again.stdout
+    (run / "checkpoint.pt").unlink()  # as in a fresh clone of results/: CSVs, no checkpoint
+    again = mappo_here(run, "resume=auto")
+    assert again.returncode == 0 and "already complete (by its CSVs)" in again.stdout
+    assert read_csv(run / "metrics.csv") == metrics
 
 
 @pytest.mark.parametrize(

@@ -21,7 +21,7 @@ from torchrl_ue.gate import deterministic_action
 AGENTS, OBS, ACT, ENVS = 3, 4, 2, 8
 
 
-def agents_actor(share_params: bool, seed: int = 0) -> ProbabilisticActor:
+def agents_actor(share_params: bool, seed: int = 0, group: str = "agents") -> ProbabilisticActor:
     torch.manual_seed(seed)
     net = torch.nn.Sequential(
         MultiAgentMLP(
@@ -31,24 +31,31 @@ def agents_actor(share_params: bool, seed: int = 0) -> ProbabilisticActor:
         NormalParamExtractor(),
     )  # fmt: skip
     module = TensorDictModule(
-        net, in_keys=[("agents", "observation")], out_keys=[("agents", "loc"), ("agents", "scale")]
+        net, in_keys=[(group, "observation")], out_keys=[(group, "loc"), (group, "scale")]
     )
-    spec = Composite(agents=Composite(action=Bounded(-1, 1, (AGENTS, ACT)), shape=(AGENTS,)))
+    spec = Composite({group: Composite(action=Bounded(-1, 1, (AGENTS, ACT)), shape=(AGENTS,))})
     return ProbabilisticActor(
         module,
         spec=spec,
-        in_keys=[("agents", "loc"), ("agents", "scale")],
-        out_keys=[("agents", "action")],
+        in_keys=[(group, "loc"), (group, "scale")],
+        out_keys=[(group, "action")],
         distribution_class=TanhNormal,
         distribution_kwargs={"low": -torch.ones(ACT), "high": torch.ones(ACT)},
         return_log_prob=True,
     )
 
 
-def observations(seed: int = 1) -> TensorDict:
-    obs = torch.randn(ENVS, AGENTS, OBS, generator=torch.Generator().manual_seed(seed))
+def observations(seed: int = 1, groups: tuple[str, ...] = ("agents",)) -> TensorDict:
+    gen = torch.Generator().manual_seed(seed)
     return TensorDict(
-        {"agents": TensorDict({"observation": obs}, batch_size=[ENVS, AGENTS])}, batch_size=[ENVS]
+        {
+            group: TensorDict(
+                {"observation": torch.randn(ENVS, AGENTS, OBS, generator=gen)},
+                batch_size=[ENVS, AGENTS],
+            )
+            for group in groups
+        },
+        batch_size=[ENVS],
     )
 
 
@@ -113,6 +120,32 @@ def test_the_threshold_is_ranked_over_the_batchs_agent_states(share_params):
     assert int((ratios < gate.tau).sum()) == 7
     assert scheduler.stats["posterior_uncertainty"] == 1.0  # batch 0 explored everywhere
     assert int(gate.k) == 1
+
+
+def test_two_agent_groups_get_a_gate_a_scheduler_and_a_tau_each():
+    """Rule 14: one policy per group, so one gate and one scheduler per group, each ranking
+    its own group's agent states."""
+    from torchrl.envs import Compose
+
+    gates = {g: UncertaintyGate(agents_actor(g == "red", seed=i, group=g))
+             for i, g in enumerate(("red", "blue"))}  # fmt: skip
+    schedulers = Compose(*(ThresholdScheduler(gate, uncertainty=0.7) for gate in gates.values()))
+    for gate in gates.values():
+        perturb_(gate.actor, 0.3)
+    batch = observations(groups=("red", "blue"))
+    with set_exploration_type(ExplorationType.RANDOM), torch.no_grad():
+        for gate in gates.values():
+            batch = gate(batch)
+    schedulers(batch)
+    taus = {}
+    for group, gate in gates.items():
+        assert gate.ratio_key == (group, "ue_ratio")
+        ratios = batch[group, "ue_ratio"]
+        assert ratios.shape == (ENVS, AGENTS)
+        taus[group] = gate.tau.item()
+        assert taus[group] == exploration_threshold(ratios.reshape(-1), 0.7).item()
+        assert int(gate.k) == 1
+    assert taus["red"] != taus["blue"]  # not one tau over both groups
 
 
 vmas = pytest.importorskip("vmas")

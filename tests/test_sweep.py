@@ -10,8 +10,6 @@ import sys
 import time
 from pathlib import Path
 
-import yaml
-
 from recipes.run_lock import LOCK_FILE
 from tests.recipe_helpers import RECIPE, ROOT, read_csv
 
@@ -58,24 +56,27 @@ def test_unfinished_run_resumes_on_relaunch(tmp_path):
     assert [int(r["iteration"]) for r in metrics] == [1, 2]
 
 
-def test_submitit_local_launcher(tmp_path):
-    sweep(tmp_path, "hydra/launcher=submitit_local", "hydra.launcher.timeout_min=5", "seed=0",
-          "ue.uncertainty=0.96")  # fmt: skip
-    metrics = read_csv(tmp_path / "u0.96_seed0" / "metrics.csv")
-    assert [int(r["frames"]) for r in metrics] == [256, 512]
-    assert read_csv(tmp_path / "u0.96_seed0" / "test.csv")[-1]["frames"] == "512"
+def hydra_node(*overrides: str) -> dict:
+    """The ``hydra`` node the recipe's sweep would run with, composed in this process
+    (unresolved: ``${cores:}`` and the like stay as written)."""
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    with initialize_config_dir(str(ROOT / "configs"), version_base="1.3"):
+        cfg = compose("config", overrides=list(overrides), return_hydra_config=True)
+    return OmegaConf.to_container(cfg.hydra, resolve=False)
 
 
 def test_paper_sweep_config_composes_the_papers_grid():
-    cmd = [sys.executable, str(RECIPE), "experiment=paper_sweep", "--cfg", "hydra", "-p",
-           "hydra"]  # fmt: skip
-    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    assert "seed: range(10)" in proc.stdout
-    assert "ue.uncertainty: 0.8,0.9,0.96,0.98,0.99,1.0" in proc.stdout
+    node = hydra_node("experiment=paper_sweep")
+    assert node["sweeper"]["params"] == {
+        "seed": "range(10)",
+        "ue.uncertainty": "0.8,0.9,0.96,0.98,0.99,1.0",
+    }
     # one run per available core (tests/test_cores.py resolves it)
-    assert "joblib" in proc.stdout and "n_jobs: ${cores:}" in proc.stdout
-    assert "dir: results/walker2d-paper/runs-stock" in proc.stdout
+    assert node["launcher"]["_target_"].endswith("JoblibLauncher")
+    assert node["launcher"]["n_jobs"] == "${cores:}"
+    assert node["sweep"]["dir"] == "results/walker2d-paper/runs-stock"
 
 
 def test_a_run_is_complete_by_its_csvs_only_with_every_final_horizon(tmp_path):
@@ -93,15 +94,16 @@ def test_a_run_is_complete_by_its_csvs_only_with_every_final_horizon(tmp_path):
 
 
 def test_standard_sweep_config_composes_the_study_grid():
-    cmd = [sys.executable, str(RECIPE), "experiment=standard_sweep", "--cfg", "hydra", "-p",
-           "hydra"]  # fmt: skip
-    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    assert "seed: range(5)" in proc.stdout
-    assert "env: hopper,walker2d,halfcheetah,ant,humanoid" in proc.stdout
-    assert "ue.uncertainty: 1.0,0.99,0.96" in proc.stdout
-    assert "dir: results/mujoco-v5/runs" in proc.stdout
-    assert "subdir: ${hydra:runtime.choices.env}/u${ue.uncertainty}_seed${seed}" in proc.stdout
+    node = hydra_node("experiment=standard_sweep")
+    assert node["sweeper"]["params"] == {
+        "seed": "range(5)",
+        "env": "hopper,walker2d,halfcheetah,ant,humanoid",
+        "ue.uncertainty": "1.0,0.99,0.96",
+    }
+    assert node["sweep"] == {
+        "dir": "results/mujoco-v5/runs",
+        "subdir": "${hydra:runtime.choices.env}/u${ue.uncertainty}_seed${seed}",
+    }
 
 
 def test_standard_sweep_keeps_the_standard_algorithm():
@@ -170,10 +172,7 @@ def test_submitit_job_preempted_mid_run_is_requeued_and_resumes(tmp_path):
 
 
 def launcher_config(*overrides: str) -> dict:
-    cmd = [sys.executable, str(RECIPE), *overrides, "--cfg", "hydra", "-p", "hydra.launcher"]
-    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    return yaml.safe_load(proc.stdout)
+    return hydra_node(*overrides)["launcher"]
 
 
 def test_the_studies_take_the_slurm_and_ray_launchers_whole():

@@ -202,6 +202,15 @@ def plot_improvement(improvement: dict, tasks, challengers, out: Path) -> None:
 
 
 # --------------------------------------------------------------------------- report
+def return_digits(returns) -> int:
+    """Decimals for a task's returns: none from 10 up (MuJoCo's hundreds and thousands),
+    else enough for three significant figures of the largest (VMAS's returns of a few units)."""
+    top = float(np.nanmax(np.abs(np.asarray(returns, dtype=float)))) if len(returns) else 0.0
+    if not math.isfinite(top) or top == 0.0 or top >= 10:
+        return 0
+    return 2 - math.floor(math.log10(top))
+
+
 def _ci(est: float, low: float, high: float, digits: int = 0) -> str:
     return f"{fmt(est, digits)} [{fmt(low, digits)}, {fmt(high, digits)}]"
 
@@ -303,20 +312,23 @@ def write_study_report(
     ]
     for task in present:
         ppo = scores(table, [task], PPO)[0]
+        digits = return_digits(table[table.task == task].test.dropna())
         for u in us:
             x = scores(table, [task], u)[0]
             if not len(x):
                 lines.append(f"| {task} | {label(u)} | 0 | — | — | — | — | — | — | no runs |")
                 continue
-            sd = fmt(x.std(ddof=1), 0) if len(x) > 1 else "—"
+            sd = fmt(x.std(ddof=1), digits) if len(x) > 1 else "—"
             norm = scores(table, [task], u, "normalised")[0]
-            cells = [_ci(stats.iqm(x), *stats.bootstrap_ci(x)), f"{fmt(x.mean())} ± {sd}",
+            cells = [_ci(stats.iqm(x), *stats.bootstrap_ci(x), digits),
+                     f"{fmt(x.mean(), digits)} ± {sd}",
                      fmt(stats.iqm(norm), 2) if len(norm) else "—"]  # fmt: skip
             if u != PPO and len(ppo):
                 poi = stats.probability_of_improvement_ci(x, ppo)
                 improvement[(task, u)] = poi
                 rank_p[(task, u)] = stats.rank_test(x, ppo)
-                cells += [_ci(*poi, 2), fmt(rank_p[(task, u)], 3), _ci(*stats.difference_ci(x, ppo)),
+                cells += [_ci(*poi, 2), fmt(rank_p[(task, u)], 3),
+                          _ci(*stats.difference_ci(x, ppo), digits),
                           stats.verdict_improvement(*poi[1:], rank_p[(task, u)])]  # fmt: skip
             else:
                 cells += ["—", "—", "—", "—"]
@@ -387,7 +399,8 @@ def write_study_report(
         if len(ppo):
             ours = (stats.iqm(ppo), *stats.bootstrap_ci(ppo))
             lines.append(
-                f"| {task} | {_ci(*ours)} ({len(ppo)}) | {_published(constants[task][0], *ours)} |"
+                f"| {task} | {_ci(*ours, return_digits(ppo))} ({len(ppo)}) | "
+                f"{_published(constants[task][0], *ours)} |"
             )
     lines += [
         "",
