@@ -80,3 +80,13 @@ def make_pendulum_env(num_envs: int = 2, horizon: int = 40, seed: int = 0) -> Tr
 @pytest.fixture(params=sorted(DISTRIBUTIONS))
 def distribution(request) -> str:
     return request.param
+
+
+@pytest.fixture(scope="session")
+def joblib_sweep(tmp_path_factory):
+    """One joblib sweep of 3 tiny runs (U = 0.9, 1.0 and the invalid 1.5), made once per
+    worker: the sweep tests' and the Ray launcher test's reference."""
+    from tests.test_sweep import JOBLIB, sweep
+
+    sweep_dir = tmp_path_factory.mktemp("joblib_sweep")
+    return sweep_dir, sweep(sweep_dir, *JOBLIB)

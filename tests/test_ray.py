@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from tests.conftest import make_pendulum_env
-from tests.recipe_helpers import RECIPE, ROOT, TIME_COLUMNS, read_csv
+from tests.recipe_helpers import TIME_COLUMNS, read_csv
 from tests.test_compose import (
     BATCHES,
     FRAMES,
@@ -23,6 +23,7 @@ from tests.test_compose import (
     pendulum_gate,
     run_until_refused,
 )
+from tests.test_sweep import sweep
 from torchrl_ue import ThresholdScheduler
 
 pytestmark = [
@@ -76,7 +77,7 @@ def test_ray_backend_runs_ppo_ue_exactly_when_synchronous_and_never_yields_a_sta
         # gated by an earlier state is refused when it arrives
         gate = pendulum_gate()
         sched = ThresholdScheduler(gate, uncertainty=float(U))
-        collector = Collector(two, gate, backend="ray", postproc=sched, **kwargs)
+        collector = Collector([make_pendulum_env], gate, backend="ray", postproc=sched, **kwargs)
         collector.update_policy_weights_()
         for k, data in enumerate(run_until_refused(collector, gate)):
             assert int(data["ue_batch"].min()) == int(data["ue_batch"].max()) == k
@@ -84,30 +85,16 @@ def test_ray_backend_runs_ppo_ue_exactly_when_synchronous_and_never_yields_a_sta
         ray.shutdown()
 
 
-SWEEP = ("experiment=smoke", "collector.total_frames=512", "eval.interval=512",
-         "checkpoint.interval=512", "seed=0", "ue.uncertainty=0.96,1.0")  # fmt: skip
-
-
-def sweep(sweep_dir: Path, *launcher: str) -> subprocess.CompletedProcess:
-    cmd = [sys.executable, str(RECIPE), "-m", *SWEEP, f"hydra.sweep.dir={sweep_dir}", *launcher]
-    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    return proc
-
-
 def without_times(rows: list[dict]) -> list[dict]:
     return [{k: v for k, v in row.items() if k not in TIME_COLUMNS} for row in rows]
 
 
-def test_ray_launcher_sweep_equals_the_joblib_sweep(tmp_path, ray_cluster):
-    sweep(
-        tmp_path / "ray",
-        "hydra/launcher=ray_cluster",
-        f"hydra.launcher.ray.init.address={ray_cluster}",
-    )
-    sweep(tmp_path / "joblib", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2")
-    for run in ("u0.96_seed0", "u1.0_seed0"):
-        by_ray, by_joblib = tmp_path / "ray" / run, tmp_path / "joblib" / run
+def test_ray_launcher_sweep_equals_the_joblib_sweep(tmp_path, ray_cluster, joblib_sweep):
+    by_joblib_sweep, _ = joblib_sweep  # tests/test_sweep.py's sweep, the same jobs by joblib
+    address = f"hydra.launcher.ray.init.address={ray_cluster}"
+    sweep(tmp_path, "hydra/launcher=ray_cluster", address, "seed=0", "ue.uncertainty=0.9,1.0")
+    for run in ("u0.9_seed0", "u1.0_seed0"):
+        by_ray, by_joblib = tmp_path / run, by_joblib_sweep / run
         assert not (by_ray / "FAILED").exists()
         ray_metrics = read_csv(by_ray / "metrics.csv")
         assert [int(r["frames"]) for r in ray_metrics] == [256, 512]

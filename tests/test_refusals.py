@@ -101,12 +101,12 @@ def run_alone(command: list[str]) -> tuple[int, str, float, list[int]]:
             [*TRAINER, "+trainer.collector.backend=process"],
             "Collector(backend='process') collects asynchronously unless sync=True",
         ),
-        # TorchRL 0.14.1: with the traceback kept, a shut-down MultiAsyncCollector hangs the
-        # interpreter at exit (its weight-sync scheme's __del__ starts a queue thread during
-        # finalisation; docs/composing.md): that case is not the project's to fix
+        # TorchRL 0.14.1: with the traceback kept, a shut-down asynchronous multi-process
+        # collector can hang the interpreter at exit (its weight-sync scheme's __del__ starts a
+        # queue thread during finalisation; docs/composing.md), which the project cannot reach
         ([sys.executable, "-c", BY_HAND, "MultiAsyncCollector", "drop"],
          "cannot be copied or pickled"),
-        ([sys.executable, "-c", BY_HAND, "Collector(backend=process)", "keep"], "cannot be copied"),
+        ([sys.executable, "-c", BY_HAND, "Collector(backend=process)", "drop"], "cannot be copied"),
     ],
     ids=["trainer-MultiAsyncCollector", "trainer-backend=process", "by-hand-MultiAsyncCollector",
          "by-hand-backend=process"],

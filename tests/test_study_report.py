@@ -220,3 +220,15 @@ def test_stratified_rank_test_matches_the_exact_count_of_within_task_splits():
     # no effect at all: every split is as extreme as the observed one
     assert stats.stratified_rank_test([[1, 2, 3]] * 2, [[1, 2, 3]] * 2) == 1.0
     assert np.isnan(stats.stratified_rank_test([[1, 2]], []))
+
+
+def test_the_committed_vmas_report_regenerates_byte_for_byte(tmp_path, monkeypatch):
+    """results/vmas/REPORT.md and per_run.csv are the report command's output on the committed
+    runs, as results/vmas/RESULTS.md says."""
+    from recipes.analysis.report import main
+
+    root = Path(__file__).resolve().parents[1]
+    monkeypatch.chdir(root)  # the report names the sweep as given on the command line
+    main(["results/vmas/runs", "--out", str(tmp_path), "--tasks", "navigation", "--seeds", "10"])
+    for name in ("REPORT.md", "per_run.csv"):
+        assert (tmp_path / name).read_bytes() == (root / "results" / "vmas" / name).read_bytes()

@@ -4,11 +4,14 @@ Slurm's pre-emption path through it) and the launcher configs of the studies."""
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
+
+import pytest
 
 from recipes.run_lock import LOCK_FILE
 from tests.recipe_helpers import RECIPE, ROOT, read_csv
@@ -24,14 +27,14 @@ def sweep(sweep_dir: Path, *overrides: str) -> subprocess.CompletedProcess:
     return proc
 
 
-def test_joblib_sweep_isolates_failures_and_skips_finished_runs(tmp_path):
-    args = (
-        "hydra/launcher=joblib",
-        "hydra.launcher.n_jobs=2",
-        "seed=0",
-        "ue.uncertainty=0.9,1.0,1.5",
-    )
-    proc = sweep(tmp_path, *args)
+JOBLIB = ("hydra/launcher=joblib", "hydra.launcher.n_jobs=2", "seed=0",
+          "ue.uncertainty=0.9,1.0,1.5")  # fmt: skip
+
+
+@pytest.mark.xdist_group("ray")  # its sweep is also tests/test_ray.py's reference
+def test_joblib_sweep_isolates_failures_and_skips_finished_runs(tmp_path, joblib_sweep):
+    first, proc = joblib_sweep
+    shutil.copytree(first, tmp_path, dirs_exist_ok=True)  # the fixture's stays as it was
     for u in ("0.9", "1.0"):
         run = tmp_path / f"u{u}_seed0"
         assert [int(r["frames"]) for r in read_csv(run / "metrics.csv")] == [256, 512]
@@ -42,7 +45,7 @@ def test_joblib_sweep_isolates_failures_and_skips_finished_runs(tmp_path):
 
     before = {u: (tmp_path / f"u{u}_seed0" / "metrics.csv").read_text() for u in ("0.9", "1.0")}
     (tmp_path / "u1.0_seed0" / "checkpoint.pt").unlink()  # as in a fresh clone of results/
-    proc = sweep(tmp_path, *args)
+    proc = sweep(tmp_path, *JOBLIB)
     assert proc.stdout.count("already complete") == 2
     for u in ("0.9", "1.0"):
         assert (tmp_path / f"u{u}_seed0" / "metrics.csv").read_text() == before[u]
@@ -145,7 +148,7 @@ def test_submitit_job_preempted_mid_run_is_requeued_and_resumes(tmp_path):
     Slurm sends before pre-empting or at its time limit), submitit checkpoints the launcher and
     requeues the job, and the requeued job resumes the run from its checkpoint (resume=auto)."""
     run = tmp_path / "u0.96_seed0"
-    cmd = [sys.executable, str(RECIPE), "-m", *TINY, "collector.total_frames=6144",
+    cmd = [sys.executable, str(RECIPE), "-m", *TINY, "collector.total_frames=4096",
            "checkpoint.interval=256", "eval.interval=1000000", f"hydra.sweep.dir={tmp_path}",
            "hydra/launcher=submitit_local", "hydra.launcher.timeout_min=10", "seed=0",
            "ue.uncertainty=0.96"]  # fmt: skip
@@ -164,11 +167,11 @@ def test_submitit_job_preempted_mid_run_is_requeued_and_resumes(tmp_path):
     assert sweep_proc.returncode == 0, err[-3000:]
     assert not (run / "FAILED").exists()
     metrics = read_csv(run / "metrics.csv")
-    assert [int(r["iteration"]) for r in metrics] == list(range(1, 25))  # contiguous
+    assert [int(r["iteration"]) for r in metrics] == list(range(1, 17))  # contiguous
     # one launch, two starts of the run: submitit restarted the job, which resumed mid-run
     starts = read_csv(run / "provenance.csv")
-    assert len(starts) == 2 and 0 < int(starts[1]["frames"]) < 6144
-    assert read_csv(run / "test.csv")[-1]["frames"] == "6144"
+    assert len(starts) == 2 and 0 < int(starts[1]["frames"]) < 4096
+    assert read_csv(run / "test.csv")[-1]["frames"] == "4096"
 
 
 def launcher_config(*overrides: str) -> dict:

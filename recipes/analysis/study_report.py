@@ -387,29 +387,34 @@ def write_study_report(
             f"- {label(u)} against PPO: overall **{overall}**; " + "; ".join(per_task) + "."
         )
 
-    lines += [
-        "",
-        "## Our PPO (U = 1) beside published PPO at 1M frames",
-        "",
-        "| task | ours: IQM [95 % CI] (runs) | published |",
-        "|---|---:|---|",
-    ]
-    for task in present:
-        ppo = scores(table, [task], PPO)[0]
-        if len(ppo):
-            ours = (stats.iqm(ppo), *stats.bootstrap_ci(ppo))
-            lines.append(
-                f"| {task} | {_ci(*ours, return_digits(ppo))} ({len(ppo)}) | "
-                f"{_published(constants[task][0], *ours)} |"
-            )
-    lines += [
-        "",
-        "Published numbers: SB3 rl-baselines3-zoo benchmark (v3 tasks), CleanRL "
-        "`ppo_continuous_action.py` (v4, 3 seeds). Ours run the v5 tasks.",
-        "",
-        "Figures: `learning_curves`, `final_test_return`, `aggregate`, `performance_profile`, "
-        "`probability_of_improvement` (PNG and PDF).",
-    ]
+    published = [t for t in present if PUBLISHED.get(constants[t][0].split("-v")[0])]
+    if published:  # the MuJoCo tasks; a VMAS scenario has none
+        lines += [
+            "",
+            "## Our PPO (U = 1) beside published PPO at 1M frames",
+            "",
+            "| task | ours: IQM [95 % CI] (runs) | published |",
+            "|---|---:|---|",
+        ]
+        for task in present:
+            ppo = scores(table, [task], PPO)[0]
+            if len(ppo):
+                ours = (stats.iqm(ppo), *stats.bootstrap_ci(ppo))
+                lines.append(
+                    f"| {task} | {_ci(*ours, return_digits(ppo))} ({len(ppo)}) | "
+                    f"{_published(constants[task][0], *ours)} |"
+                )
+        lines += [
+            "",
+            "Published numbers: SB3 rl-baselines3-zoo benchmark (v3 tasks), CleanRL "
+            "`ppo_continuous_action.py` (v4, 3 seeds). Ours run the v5 tasks.",
+        ]
+    figures = ["learning_curves", "final_test_return"]
+    if agg_tasks:
+        figures += ["aggregate", "performance_profile"]
+    if challengers and any(k[0] == "*" for k in improvement):
+        figures.append("probability_of_improvement")
+    lines += ["", f"Figures: {', '.join(f'`{name}`' for name in figures)} (PNG and PDF)."]
     lines += per_run_section(table, horizon, None)
 
     plot_learning_curves(complete, present, us, horizon, out)
