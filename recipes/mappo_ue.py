@@ -39,7 +39,7 @@ from recipes.evaluation import first_test_seed
 from recipes.guards import NonFiniteError, require_finite
 from recipes.mappo_checks import validate_mappo
 from recipes.quiet import silence_known_noise
-from recipes.run_exit import FAILED, fail, hold, sweep_job
+from recipes.run_exit import FAILED, fail, hold, holds_checkpoint, sweep_job
 from recipes.run_io import (
     CheckpointError,
     CSVTable,
@@ -82,16 +82,7 @@ def train(cfg: DictConfig, run_dir: Path) -> None:
 def _resume_state(cfg: DictConfig, run_dir: Path) -> dict | None:
     """The checkpoint to continue from (None: a fresh run), vetted before anything changes;
     exits (status 0) when the run is already complete."""
-    has_checkpoint = (run_dir / CHECKPOINT).exists()
-    if cfg.resume is False and has_checkpoint:
-        fail(
-            ConfigError("resume", False, f"{run_dir} already holds a run; pass resume=true"),
-            run_dir,
-        )
-    if cfg.resume is True and not has_checkpoint:
-        fail(
-            ConfigError("resume", True, f"{run_dir} holds no {CHECKPOINT} to resume from"), run_dir
-        )
+    has_checkpoint = holds_checkpoint(cfg.resume, run_dir, CHECKPOINT)
     if cfg.resume == "auto" and not has_checkpoint:
         # a committed study keeps its CSVs, not its checkpoints: complete by the CSVs is complete
         if finished_by_tables(run_dir, cfg.collector.total_frames, [cfg.eval.max_steps]):

@@ -49,7 +49,7 @@ from recipes.factories import (
 )
 from recipes.guards import NonFiniteError, require_finite
 from recipes.quiet import silence_known_noise
-from recipes.run_exit import FAILED, fail, hold, sweep_job
+from recipes.run_exit import FAILED, fail, hold, holds_checkpoint, sweep_job
 from recipes.run_io import (
     CheckpointError,
     CSVTable,
@@ -116,16 +116,7 @@ def train(cfg: DictConfig, run_dir: Path) -> None:
 
 
 def _train(cfg: DictConfig, run_dir: Path) -> None:
-    has_checkpoint = (run_dir / CHECKPOINT).exists()
-    if cfg.resume is False and has_checkpoint:
-        fail(
-            ConfigError("resume", False, f"{run_dir} already holds a run; pass resume=true"),
-            run_dir,
-        )
-    if cfg.resume is True and not has_checkpoint:
-        fail(
-            ConfigError("resume", True, f"{run_dir} holds no {CHECKPOINT} to resume from"), run_dir
-        )
+    has_checkpoint = holds_checkpoint(cfg.resume, run_dir, CHECKPOINT)
     if cfg.resume == "auto" and not has_checkpoint:
         horizons = [cfg.eval.max_steps, *cfg.eval.final_horizons]
         if finished_by_tables(run_dir, cfg.collector.total_frames, horizons):

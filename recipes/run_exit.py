@@ -10,6 +10,7 @@ import traceback
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
+from recipes.config_checks import ConfigError
 from recipes.run_lock import LOCK_FILE, RunLock, RunLocked
 
 FAILED = "FAILED"
@@ -77,3 +78,19 @@ def sweep_job(train: Callable, cfg, run_dir: Path) -> None:
         detail = err.message if isinstance(err, RunFailed) else traceback.format_exc()
         (run_dir / FAILED).write_text(f"{detail}\n")
         print(f"run {run_dir} failed: {detail.strip().splitlines()[-1]}", file=sys.stderr)
+
+
+def holds_checkpoint(resume, run_dir: Path, checkpoint: str) -> bool:
+    """Whether ``run_dir`` holds ``checkpoint``; refuses (one line, exit 2) ``resume=false`` on a
+    directory that holds one and ``resume=true`` on one that does not."""
+    has_checkpoint = (run_dir / checkpoint).exists()
+    if resume is False and has_checkpoint:
+        fail(
+            ConfigError("resume", False, f"{run_dir} already holds a run; pass resume=true"),
+            run_dir,
+        )
+    if resume is True and not has_checkpoint:
+        fail(
+            ConfigError("resume", True, f"{run_dir} holds no {checkpoint} to resume from"), run_dir
+        )
+    return has_checkpoint

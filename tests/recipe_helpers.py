@@ -75,18 +75,24 @@ def run_in_process(
 
 
 def _run_here(recipe, run_dir: Path, *overrides: str, experiment: str = "smoke"):
-    argv = sys.argv
-    sys.argv = recipe_command(run_dir, *overrides, experiment=experiment)[1:]
+    argv = recipe_command(run_dir, *overrides, experiment=experiment)[1:]
+    return run_main_here(recipe.main, argv)
+
+
+def run_main_here(main, argv: list[str]) -> subprocess.CompletedProcess:
+    """A Hydra app's ``main()`` in this process with ``sys.argv = argv``: its exit status and
+    what it printed."""
+    saved, sys.argv = sys.argv, argv
     stdout, stderr = io.StringIO(), io.StringIO()
     code = 0
     try:
         with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
-            recipe.main()
+            main()
     except SystemExit as exit_info:
         code = exit_info.code if isinstance(exit_info.code, int) else 1
     finally:
-        sys.argv = argv
-    return subprocess.CompletedProcess(sys.argv, code, stdout.getvalue(), stderr.getvalue())
+        sys.argv = saved
+    return subprocess.CompletedProcess(argv, code, stdout.getvalue(), stderr.getvalue())
 
 
 _RECIPE = []  # this process's recipe module, loaded on first use

@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import contextlib
 import importlib.util
-import io
 import math
 import subprocess
 import sys
@@ -13,7 +11,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from tests.recipe_helpers import ROOT, TIME_COLUMNS, read_csv
+from tests.recipe_helpers import ROOT, TIME_COLUMNS, read_csv, run_main_here
 
 pytestmark = [
     pytest.mark.skipif(
@@ -32,19 +30,10 @@ UE_COLUMNS = {"uncertainty", "tau", "next_tau", "posterior_uncertainty", "explor
 
 
 def mappo_here(run_dir: Path, *overrides: str) -> subprocess.CompletedProcess:
-    """The recipe's Hydra app in this process; (exit status, stdout, stderr)."""
+    """The recipe's Hydra app in this process: exit status, stdout, stderr."""
     from recipes import mappo_ue
 
-    argv, sys.argv = sys.argv, [str(MAPPO), f"hydra.run.dir={run_dir}", *TINY, *overrides]
-    out, err, code = io.StringIO(), io.StringIO(), 0
-    try:
-        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-            mappo_ue.main()
-    except SystemExit as exit_info:
-        code = exit_info.code if isinstance(exit_info.code, int) else 1
-    finally:
-        sys.argv = argv
-    return subprocess.CompletedProcess(sys.argv, code, out.getvalue(), err.getvalue())
+    return run_main_here(mappo_ue.main, [str(MAPPO), f"hydra.run.dir={run_dir}", *TINY, *overrides])
 
 
 def trained(run_dir: Path, *overrides: str) -> Path:
