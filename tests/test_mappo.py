@@ -5,7 +5,6 @@ from __future__ import annotations
 import importlib.util
 import math
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -137,14 +136,11 @@ def test_a_bad_value_is_one_line_exit_2_and_nothing_written(tmp_path, override, 
     assert not run.exists()
 
 
-def test_the_script_runs_on_its_own(tmp_path):
-    """As a user runs it: a process of its own, the end line says where the run is."""
+def test_the_run_ends_with_where_it_is(tmp_path):
     run = tmp_path / "run"
-    proc = subprocess.run(
-        [sys.executable, str(MAPPO), f"hydra.run.dir={run}", *TINY, "collector.total_frames=600",
-         "eval.interval=600"],
-        cwd=ROOT, capture_output=True, text=True, timeout=300,
-    )  # fmt: skip
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    assert f"run finished: {run}" in proc.stdout
+    done = mappo_here(run, "collector.total_frames=600", "eval.interval=600")
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert done.stdout.strip().splitlines()[-2] == (
+        f"run finished: {run} (metrics.csv, test.csv, checkpoint.pt)"
+    )
     assert [int(r["frames"]) for r in read_csv(run / "test.csv")] == [600]

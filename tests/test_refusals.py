@@ -38,12 +38,12 @@ if __name__ == "__main__":
     scheduler = ThresholdScheduler(gate, uncertainty=0.5)
     kwargs = dict(frames_per_batch=80, total_frames=320, postproc=scheduler,
                   auto_register_policy_transforms=False)
-    two = [make_pendulum_env, make_pendulum_env]
+    one = [make_pendulum_env]  # one worker: the refusal is the same for any number
     try:
         if sys.argv[1] == "MultiAsyncCollector":
-            MultiAsyncCollector(two, gate, **kwargs)
+            MultiAsyncCollector(one, gate, **kwargs)
         else:
-            Collector(two, gate, backend="process", **kwargs)
+            Collector(one, gate, backend="process", **kwargs)
     except TypeError as err:
         if sys.argv[2] == "keep":
             KEPT = err  # as a notebook, Hydra or any framework keeps the traceback

@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 
 from recipes.run_lock import LOCK_FILE, RunLock
-from tests.recipe_helpers import RECIPE, ROOT, read_csv, recipe_command
+from tests.recipe_helpers import RECIPE, ROOT, read_csv, recipe_command, run_recipe_here
 
 LONG = ("collector.total_frames=1000000", "policy.annealing_frames=4096")
 
@@ -66,13 +66,8 @@ def test_second_start_is_refused_and_a_killed_run_resumes(tmp_path):
         os.killpg(first.pid, signal.SIGSTOP)  # alive and holding the lock, writing nothing
         before = files(tmp_path)
         for resume in ("false", "true", "auto"):
-            second = subprocess.run(
-                recipe_command(tmp_path, *LONG, f"resume={resume}"),
-                cwd=ROOT,
-                capture_output=True,
-                text=True,
-                timeout=120,
-            )
+            # in this process: another process than the holder, as a second start would be
+            second = run_recipe_here(tmp_path, *LONG, f"resume={resume}", check=False)
             lines = second.stderr.strip().splitlines()
             assert second.returncode == 2, second.stderr[-2000:]
             assert lines == [
@@ -85,16 +80,9 @@ def test_second_start_is_refused_and_a_killed_run_resumes(tmp_path):
         first.wait()
     # the kernel dropped the lock with the process: the resume starts at once
     started = time.monotonic()
-    proc = subprocess.run(
-        recipe_command(
-            tmp_path, "collector.total_frames=4096", "policy.annealing_frames=4096", "resume=true"
-        ),  # fmt: skip
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=300,
+    run_recipe_here(
+        tmp_path, "collector.total_frames=4096", "policy.annealing_frames=4096", "resume=true"
     )
-    assert proc.returncode == 0, proc.stderr[-2000:]
     assert time.monotonic() - started < 120
     iterations = [int(r["iteration"]) for r in read_csv(tmp_path / "metrics.csv")]
     assert iterations == list(range(1, 17))

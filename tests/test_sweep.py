@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from recipes.run_lock import LOCK_FILE
-from tests.recipe_helpers import RECIPE, ROOT, read_csv
+from tests.recipe_helpers import RECIPE, ROOT, read_csv, recipe_module, run_main_here  # noqa: F401
 
 TINY = ("experiment=smoke", "collector.total_frames=512", "eval.interval=512",
         "checkpoint.interval=512", "resume=auto")  # fmt: skip
@@ -51,10 +51,18 @@ def test_joblib_sweep_isolates_failures_and_skips_finished_runs(tmp_path, joblib
         assert (tmp_path / f"u{u}_seed0" / "metrics.csv").read_text() == before[u]
 
 
-def test_unfinished_run_resumes_on_relaunch(tmp_path):
-    sweep(tmp_path, "seed=0", "ue.uncertainty=0.9", "collector.total_frames=256",
-          "policy.annealing_frames=512")  # fmt: skip
-    sweep(tmp_path, "seed=0", "ue.uncertainty=0.9", "policy.annealing_frames=512")
+def sweep_here(recipe, sweep_dir: Path, *overrides: str) -> None:
+    """A sweep with Hydra's basic launcher, which runs its jobs in this process."""
+    argv = [str(RECIPE), "-m", *TINY, f"hydra.sweep.dir={sweep_dir}", *overrides]
+    done = run_main_here(recipe.main, argv)
+    assert done.returncode == 0, done.stderr[-3000:]
+
+
+def test_unfinished_run_resumes_on_relaunch(recipe_module, tmp_path):  # noqa: F811
+    sweep_here(recipe_module, tmp_path, "seed=0", "ue.uncertainty=0.9",
+               "collector.total_frames=256", "policy.annealing_frames=512")  # fmt: skip
+    sweep_here(recipe_module, tmp_path, "seed=0", "ue.uncertainty=0.9",
+               "policy.annealing_frames=512")  # fmt: skip
     metrics = read_csv(tmp_path / "u0.9_seed0" / "metrics.csv")
     assert [int(r["iteration"]) for r in metrics] == [1, 2]
 
@@ -126,17 +134,17 @@ def test_standard_sweep_keeps_the_standard_algorithm():
     assert sweep_cfg.env.name == "Ant-v5" and sweep_cfg.env.max_episode_steps == 1000
 
 
-def test_standard_sweep_writes_one_folder_per_task(tmp_path):
-    proc = subprocess.run(
-        [sys.executable, str(RECIPE), "-m", "experiment=standard_sweep",
-         f"hydra.sweep.dir={tmp_path}", "hydra.launcher.n_jobs=2", "seed=0", "env=hopper,ant",
-         "ue.uncertainty=0.96", "collector.envs=2", "collector.frames_per_batch=128",
-         "collector.total_frames=256", "optim.epochs=1", "eval.episodes=1", "eval.max_steps=16",
-         "eval.interval=256", "checkpoint.interval=256", "policy.hidden=[16]",
-         "critic.hidden=[16]", "compile.loss=false", "compile.policy=false"],
-        cwd=ROOT, capture_output=True, text=True, timeout=600,
-    )  # fmt: skip
-    assert proc.returncode == 0, proc.stderr[-3000:]
+def test_standard_sweep_writes_one_folder_per_task(recipe_module, tmp_path):  # noqa: F811
+    # Hydra's basic launcher, in this process: the folders are the sweep config's, whatever
+    # launcher runs the jobs
+    done = run_main_here(recipe_module.main, [
+        str(RECIPE), "-m", "experiment=standard_sweep", "hydra/launcher=basic",
+        f"hydra.sweep.dir={tmp_path}", "seed=0", "env=hopper,ant",
+        "ue.uncertainty=0.96", "collector.envs=2", "collector.frames_per_batch=128",
+        "collector.total_frames=256", "optim.epochs=1", "eval.episodes=1", "eval.max_steps=16",
+        "eval.interval=256", "checkpoint.interval=256", "policy.hidden=[16]",
+        "critic.hidden=[16]", "compile.loss=false", "compile.policy=false"])  # fmt: skip
+    assert done.returncode == 0, done.stderr[-3000:]
     for task, env in (("hopper", "Hopper-v5"), ("ant", "Ant-v5")):
         run = tmp_path / task / "u0.96_seed0"
         assert [int(r["frames"]) for r in read_csv(run / "metrics.csv")] == [128, 256]

@@ -275,15 +275,10 @@ def test_bad_options_are_refused_in_one_line(recipe_run, capsys, argv, message):
     assert _listing(recipe_run) == before
 
 
-def test_no_directory_and_no_gl_are_refused_in_one_line(trainer_run, tmp_path):
-    proc = subprocess.run(
-        [sys.executable, str(ROOT / "recipes" / "evaluate.py"), str(tmp_path / "missing")],
-        cwd=ROOT, capture_output=True, text=True, timeout=120,
-    )  # fmt: skip
-    assert (
-        proc.returncode == 2
-        and proc.stderr.strip() == f"error: {tmp_path / 'missing'} is not a directory."
-    )
+def test_no_directory_and_no_gl_are_refused_in_one_line(trainer_run, tmp_path, capsys):
+    code, _, err = evaluate(tmp_path / "missing", capsys=capsys)
+    assert code == 2 and err.strip() == f"error: {tmp_path / 'missing'} is not a directory."
+    # the rendering backend is fixed per process: the video case runs in a process of its own
     env = {**__import__("os").environ, "MUJOCO_GL": "osmesa"}  # osmesa is not installed here
     proc = subprocess.run(
         [sys.executable, str(ROOT / "recipes" / "evaluate.py"), str(trainer_run),
