@@ -103,6 +103,34 @@ def _hidden(cfg, key):
     )
 
 
+def _seed_and_resume(cfg) -> None:
+    _check(cfg, "seed", lambda v: _is_int(v) and v >= 0, "a non-negative integer")
+    _check(cfg, "resume", lambda v: v is True or v is False or v == "auto", "true, false or auto")
+
+
+def _total_frames(cfg, fpb: int) -> None:
+    _check(
+        cfg,
+        "collector.total_frames",
+        lambda v: _is_int(v) and v >= fpb,
+        f"an integer at least collector.frames_per_batch ({fpb})",
+    )
+
+
+def _minibatch_size(cfg, fpb: int) -> None:
+    _check(
+        cfg,
+        "optim.minibatch_size",
+        lambda v: _is_int(v) and 1 <= v <= fpb,
+        f"an integer in [1, collector.frames_per_batch = {fpb}]",
+    )
+
+
+def _ue(cfg) -> None:
+    _check(cfg, "ue.uncertainty", lambda v: _is_number(v) and 0 <= v <= 1, "a number in [0, 1]")
+    _positive_number(cfg, "ue.eps")
+
+
 def cpp_compiler() -> str | None:
     """The C++ compiler torch.compile's CPU backend would call (``$CXX``, else g++, clang++ or
     c++ on the PATH), or None."""
@@ -160,8 +188,7 @@ def env_name(cfg: DictConfig, key: str = "env.name") -> str:
 
 def validate(cfg: DictConfig) -> None:
     """Raises :class:`ConfigError` for the first value the recipe cannot run with."""
-    _check(cfg, "seed", lambda v: _is_int(v) and v >= 0, "a non-negative integer")
-    _check(cfg, "resume", lambda v: v is True or v is False or v == "auto", "true, false or auto")
+    _seed_and_resume(cfg)
     _positive_int(cfg, "threads.collect")
     _positive_int(cfg, "threads.train")
     _device(cfg, "device")
@@ -220,15 +247,9 @@ def validate(cfg: DictConfig) -> None:
         raise ConfigError(
             "collector.frames_per_batch", fpb, f"a multiple of collector.envs ({envs})"
         )
-    _check(
-        cfg,
-        "collector.total_frames",
-        lambda v: _is_int(v) and v >= fpb,
-        f"an integer at least collector.frames_per_batch ({fpb})",
-    )
+    _total_frames(cfg, fpb)
 
-    _check(cfg, "ue.uncertainty", lambda v: _is_number(v) and 0 <= v <= 1, "a number in [0, 1]")
-    _positive_number(cfg, "ue.eps")
+    _ue(cfg)
 
     _hidden(cfg, "policy.hidden")
     _choice(cfg, "policy.activation", tuple(ACTIVATIONS))
@@ -255,12 +276,7 @@ def validate(cfg: DictConfig) -> None:
     _boolean(cfg, "optim.anneal_lr")
     _positive_number(cfg, "optim.adam_eps")
     _positive_int(cfg, "optim.epochs")
-    _check(
-        cfg,
-        "optim.minibatch_size",
-        lambda v: _is_int(v) and 1 <= v <= fpb,
-        f"an integer in [1, collector.frames_per_batch = {fpb}]",
-    )
+    _minibatch_size(cfg, fpb)
     _positive_number(cfg, "optim.max_grad_norm")
     _check(cfg, "advantage.gamma", lambda v: _is_number(v) and 0 < v <= 1, "a number in (0, 1]")
     _check(cfg, "advantage.lmbda", lambda v: _is_number(v) and 0 <= v <= 1, "a number in [0, 1]")

@@ -11,10 +11,13 @@ from recipes.config_checks import (
     _check,
     _choice,
     _hidden,
-    _is_int,
     _is_number,
+    _minibatch_size,
     _positive_int,
     _positive_number,
+    _seed_and_resume,
+    _total_frames,
+    _ue,
 )
 
 
@@ -26,8 +29,7 @@ def vmas_scenarios() -> list[str]:
 
 def validate_mappo(cfg: DictConfig) -> None:
     """Raises :class:`ConfigError` for the first value recipes/mappo_ue.py cannot run with."""
-    _check(cfg, "seed", lambda v: _is_int(v) and v >= 0, "a non-negative integer")
-    _check(cfg, "resume", lambda v: v is True or v is False or v == "auto", "true, false or auto")
+    _seed_and_resume(cfg)
     _positive_int(cfg, "threads")
     try:
         scenarios = vmas_scenarios()
@@ -52,19 +54,9 @@ def validate_mappo(cfg: DictConfig) -> None:
             f"a multiple of env.max_steps ({steps}): each batch holds whole episodes of "
             "frames_per_batch / max_steps envs",
         )
-    _check(
-        cfg,
-        "collector.total_frames",
-        lambda v: _is_int(v) and v >= fpb,
-        f"an integer at least collector.frames_per_batch ({fpb})",
-    )
+    _total_frames(cfg, fpb)
     _positive_int(cfg, "optim.epochs")
-    _check(
-        cfg,
-        "optim.minibatch_size",
-        lambda v: _is_int(v) and 1 <= v <= fpb,
-        f"an integer in [1, collector.frames_per_batch = {fpb}]",
-    )
+    _minibatch_size(cfg, fpb)
     _positive_number(cfg, "optim.lr")
     _positive_number(cfg, "optim.max_grad_norm")
     _check(cfg, "loss.clip_epsilon", lambda v: _is_number(v) and 0 < v < 1, "a number in (0, 1)")
@@ -72,8 +64,7 @@ def validate_mappo(cfg: DictConfig) -> None:
     _check(cfg, "loss.gamma", lambda v: _is_number(v) and 0 < v <= 1, "a number in (0, 1]")
     _check(cfg, "loss.lmbda", lambda v: _is_number(v) and 0 <= v <= 1, "a number in [0, 1]")
     _boolean(cfg, "ue.gate")
-    _check(cfg, "ue.uncertainty", lambda v: _is_number(v) and 0 <= v <= 1, "a number in [0, 1]")
-    _positive_number(cfg, "ue.eps")
+    _ue(cfg)
     _positive_int(cfg, "eval.episodes")
     _positive_int(cfg, "eval.interval")
     _positive_int(cfg, "checkpoint.interval")

@@ -39,12 +39,9 @@ from recipes.evaluation import first_test_seed
 from recipes.guards import NonFiniteError, require_finite
 from recipes.mappo_checks import validate_mappo
 from recipes.quiet import silence_known_noise
-from recipes.run_exit import FAILED, fail, hold, holds_checkpoint, sweep_job
+from recipes.run_exit import FAILED, fail, hold, resume_state, sweep_job
 from recipes.run_io import (
-    CheckpointError,
     CSVTable,
-    finished_by_tables,
-    load_checkpoint,
     provenance,
     rng_state,
     save_checkpoint,
@@ -79,33 +76,8 @@ def train(cfg: DictConfig, run_dir: Path) -> None:
         _train(cfg, run_dir)
 
 
-def _resume_state(cfg: DictConfig, run_dir: Path) -> dict | None:
-    """The checkpoint to continue from (None: a fresh run), vetted before anything changes;
-    exits (status 0) when the run is already complete."""
-    has_checkpoint = holds_checkpoint(cfg.resume, run_dir, CHECKPOINT)
-    if cfg.resume == "auto" and not has_checkpoint:
-        # a committed study keeps its CSVs, not its checkpoints: complete by the CSVs is complete
-        if finished_by_tables(run_dir, cfg.collector.total_frames, [cfg.eval.max_steps]):
-            print(f"{run_dir}: already complete (by its CSVs), nothing to do")
-            raise SystemExit(0)
-    if not (has_checkpoint and cfg.resume):
-        return None
-    try:
-        state = load_checkpoint(run_dir / CHECKPOINT)
-        saved = state.get("config", {})
-        for key in STRUCTURAL_KEYS:
-            if OmegaConf.select(OmegaConf.create(saved), key) != OmegaConf.select(cfg, key):
-                raise CheckpointError(f"the checkpoint was written with another {key}")
-    except CheckpointError as err:
-        fail(f"error: cannot resume from {run_dir / CHECKPOINT}: {err}", run_dir)
-    if state["frames"] >= cfg.collector.total_frames:
-        print(f"{run_dir}: already complete ({state['frames']} frames), nothing to do")
-        raise SystemExit(0)
-    return state
-
-
 def _train(cfg: DictConfig, run_dir: Path) -> None:
-    state = _resume_state(cfg, run_dir)
+    state = resume_state(cfg, run_dir, CHECKPOINT, [cfg.eval.max_steps], STRUCTURAL_KEYS)
     (run_dir / FAILED).unlink(missing_ok=True)
     torch.set_num_threads(int(cfg.threads))
     torch.manual_seed(cfg.seed)

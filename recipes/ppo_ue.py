@@ -49,13 +49,9 @@ from recipes.factories import (
 )
 from recipes.guards import NonFiniteError, require_finite
 from recipes.quiet import silence_known_noise
-from recipes.run_exit import FAILED, fail, hold, holds_checkpoint, sweep_job
+from recipes.run_exit import FAILED, fail, hold, resume_state, sweep_job
 from recipes.run_io import (
-    CheckpointError,
     CSVTable,
-    check_compatible,
-    finished_by_tables,
-    load_checkpoint,
     provenance,
     rng_state,
     save_checkpoint,
@@ -116,22 +112,7 @@ def train(cfg: DictConfig, run_dir: Path) -> None:
 
 
 def _train(cfg: DictConfig, run_dir: Path) -> None:
-    has_checkpoint = holds_checkpoint(cfg.resume, run_dir, CHECKPOINT)
-    if cfg.resume == "auto" and not has_checkpoint:
-        horizons = [cfg.eval.max_steps, *cfg.eval.final_horizons]
-        if finished_by_tables(run_dir, cfg.collector.total_frames, horizons):
-            print(f"{run_dir}: already complete (by its CSVs), nothing to do")
-            return
-    state = None
-    if has_checkpoint and cfg.resume:  # read and vet it before anything in the run dir changes
-        try:
-            state = load_checkpoint(run_dir / CHECKPOINT)
-            check_compatible(state.get("config", {}), OmegaConf.to_container(cfg, resolve=True))
-        except CheckpointError as err:
-            fail(f"error: cannot resume from {run_dir / CHECKPOINT}: {err}", run_dir)
-        if state["frames"] >= cfg.collector.total_frames:
-            print(f"{run_dir}: already complete ({state['frames']} frames), nothing to do")
-            return
+    state = resume_state(cfg, run_dir, CHECKPOINT, [cfg.eval.max_steps, *cfg.eval.final_horizons])
     if cfg.eval.video:  # a machine that cannot render stops now, not at the first evaluation
         try:
             check_rendering(cfg.env.name)

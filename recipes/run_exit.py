@@ -7,10 +7,19 @@ from __future__ import annotations
 import contextlib
 import sys
 import traceback
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
+from omegaconf import OmegaConf
+
 from recipes.config_checks import ConfigError
+from recipes.run_io import (
+    STRUCTURAL_KEYS,
+    CheckpointError,
+    check_compatible,
+    finished_by_tables,
+    load_checkpoint,
+)
 from recipes.run_lock import LOCK_FILE, RunLock, RunLocked
 
 FAILED = "FAILED"
@@ -94,3 +103,32 @@ def holds_checkpoint(resume, run_dir: Path, checkpoint: str) -> bool:
             ConfigError("resume", True, f"{run_dir} holds no {checkpoint} to resume from"), run_dir
         )
     return has_checkpoint
+
+
+def resume_state(
+    cfg,
+    run_dir: Path,
+    checkpoint: str,
+    horizons: Sequence[int],
+    keys: Sequence[str] = STRUCTURAL_KEYS,
+) -> dict | None:
+    """The checkpoint state a run continues from (None: a fresh start), read and vetted
+    (``keys`` must agree with ``cfg``) before anything in ``run_dir`` changes. A run already
+    complete, by its checkpoint or (``resume=auto`` without one) by its CSVs at every horizon
+    of ``horizons``, exits with status 0 and a line saying so."""
+    has_checkpoint = holds_checkpoint(cfg.resume, run_dir, checkpoint)
+    total = cfg.collector.total_frames
+    if cfg.resume == "auto" and not has_checkpoint and finished_by_tables(run_dir, total, horizons):
+        print(f"{run_dir}: already complete (by its CSVs), nothing to do")
+        raise SystemExit(0)
+    if not (has_checkpoint and cfg.resume):
+        return None
+    try:
+        state = load_checkpoint(run_dir / checkpoint)
+        check_compatible(state.get("config", {}), OmegaConf.to_container(cfg, resolve=True), keys)
+    except CheckpointError as err:
+        fail(f"error: cannot resume from {run_dir / checkpoint}: {err}", run_dir)
+    if state["frames"] >= total:
+        print(f"{run_dir}: already complete ({state['frames']} frames), nothing to do")
+        raise SystemExit(0)
+    return state

@@ -224,9 +224,12 @@ STRUCTURAL_KEYS = (
 )
 
 
-def check_compatible(saved: dict[str, Any], current: dict[str, Any]) -> None:
-    """Raises :class:`CheckpointError` naming the first structural key that differs."""
-    for key in STRUCTURAL_KEYS:
+def check_compatible(
+    saved: dict[str, Any], current: dict[str, Any], keys: Sequence[str] = STRUCTURAL_KEYS
+) -> None:
+    """Raises :class:`CheckpointError` naming the first of ``keys`` (by default the recipe's
+    structural keys) that differs."""
+    for key in keys:
         a, b = _lookup(saved, key), _lookup(current, key)
         if a != b:
             raise CheckpointError(
