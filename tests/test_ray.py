@@ -4,6 +4,7 @@ local one-node Ray cluster with the Hydra Ray launcher (the ``ray`` extra)."""
 from __future__ import annotations
 
 import importlib.util
+import secrets
 import shutil
 import subprocess
 import sys
@@ -36,21 +37,32 @@ pytestmark = [
 @pytest.fixture(scope="module")
 def ray_cluster():
     """A one-node Ray cluster on 127.0.0.1 (`ray start --head`) for this module's tests,
-    stopped after them."""
+    stopped after them.
+
+    Ray >= 2.61 starts clusters with token authentication; the cluster gets a token of its
+    own in its temporary directory (``RAY_AUTH_TOKEN_PATH``, inherited by ``ray start``, this
+    process's ``ray.init`` and the sweeps' subprocesses), never the one in ``~/.ray``."""
     ray_cli = Path(sys.executable).with_name("ray")
     temp_dir = tempfile.mkdtemp(prefix="ray-", dir="/tmp")  # Ray's socket paths: <= 107 bytes
+    token = Path(temp_dir) / "auth_token"
+    token.write_text(secrets.token_hex(32))
+    token.chmod(0o600)
+    env = pytest.MonkeyPatch()
+    env.setenv("RAY_AUTH_TOKEN_PATH", str(token))
+    env.delenv("RAY_AUTH_TOKEN", raising=False)
     port = free_port()
     start = [
         str(ray_cli), "start", "--head", "--node-ip-address=127.0.0.1", f"--port={port}",
         "--num-cpus=2", "--include-dashboard=false", "--disable-usage-stats",
         f"--temp-dir={temp_dir}",
     ]  # fmt: skip
-    proc = subprocess.run(start, capture_output=True, text=True, timeout=180)
-    assert proc.returncode == 0, proc.stderr[-3000:]
     try:
+        proc = subprocess.run(start, capture_output=True, text=True, timeout=180)
+        assert proc.returncode == 0, proc.stderr[-3000:]
         yield f"127.0.0.1:{port}"
     finally:
         subprocess.run([str(ray_cli), "stop", "--force"], capture_output=True, timeout=120)
+        env.undo()
         shutil.rmtree(temp_dir, ignore_errors=True)
 
 
