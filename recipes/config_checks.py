@@ -155,6 +155,25 @@ def config_store_clashes(configs: str | Path) -> list[str]:
     return clashes
 
 
+# config groups that were renamed: an override of the old name gets the new one in its error
+RENAMED_GROUPS = {"loss": "objective", "logger": "log"}
+
+
+def renamed_group_override(overrides: list[str]) -> str | None:
+    """A one-line error for the first override that picks an option of a renamed group
+    (``loss=a2c``: the group is ``objective`` now), or None. Keys inside the groups' nodes
+    (``loss.clip_epsilon=0.1``, ``logger.project=x``) are not group overrides and pass."""
+    for override in overrides:
+        group, sep, value = override.lstrip("+~").partition("=")
+        if sep and group in RENAMED_GROUPS:
+            new = RENAMED_GROUPS[group]
+            return (
+                f"config error: {override}: the config group {group!r} is named {new!r}; pass "
+                f"{new}={value} ({group}.* keys are set as before)"
+            )
+    return None
+
+
 def known_env_ids() -> set[str]:
     import gymnasium as gym
 

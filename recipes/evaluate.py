@@ -31,7 +31,7 @@ from scipy import stats
 from tqdm import tqdm
 
 from recipes.evaluation import episode_blocks, run_block
-from recipes.export import export_policy
+from recipes.export import as_tensordict_policy, deterministic_policy, export_policy
 from recipes.trained import RunLoadError, TrainedRun, load_run
 from recipes.video import (
     VideoUnavailable,
@@ -118,12 +118,16 @@ def confidence_interval(returns: torch.Tensor, level: float = 0.95) -> tuple[flo
     return float(low), float(high)
 
 
-def run_episodes(run: TrainedRun, episodes: int, horizon: int, seed: int):
-    """``(returns, lengths)`` of ``episodes`` episodes, stepped side by side in the run's own
-    blocks (``TrainedRun.test_blocks``, one after another) so that the run's evaluation repeats
-    bit for bit, with a progress bar over the steps."""
+def run_episodes(
+    run: TrainedRun, episodes: int, horizon: int, seed: int, policy=None, desc="test episodes"
+):
+    """``(returns, lengths)`` of ``episodes`` episodes of ``policy`` (default: the run's actor),
+    stepped side by side in the run's own blocks (``TrainedRun.test_blocks``, one after
+    another) so that the run's evaluation repeats bit for bit, with a progress bar over the
+    steps."""
+    policy = run.actor if policy is None else policy
     blocks = episode_blocks(episodes, run.test_blocks)
-    bar = tqdm(total=len(blocks) * horizon, unit="steps", desc="test episodes", dynamic_ncols=True)
+    bar = tqdm(total=len(blocks) * horizon, unit="steps", desc=desc, dynamic_ncols=True)
     finished = 0
     results = []
     torch.set_num_threads(1)  # per-step forwards are small (as in the recipe's evaluation)
@@ -139,7 +143,7 @@ def run_episodes(run: TrainedRun, episodes: int, horizon: int, seed: int):
                     bar.set_postfix(finished=f"{before + size - int(active.sum())}/{episodes}")
 
             results.append(
-                run_block(run.env_name, run.actor, start, stop, horizon, seed, on_step=progress)
+                run_block(run.env_name, policy, start, stop, horizon, seed, on_step=progress)
             )
             finished += stop - start
             bar.update(horizon - steps)  # a block whose episodes all ended before the horizon
@@ -148,16 +152,23 @@ def run_episodes(run: TrainedRun, episodes: int, horizon: int, seed: int):
     return torch.cat([r for r, _ in results]), torch.cat([n for _, n in results])
 
 
-def write_episodes(run: TrainedRun, returns, lengths, horizon: int, seed: int, command: str):
-    """``RUN_DIR/eval/<name>.csv`` (one row per episode) and ``<name>.json`` (the summary)."""
+def write_episodes(
+    run: TrainedRun, returns, lengths, horizon: int, seed: int, command: str, exported=None
+):
+    """``RUN_DIR/eval/<name>.csv`` (one row per episode; ``exported``: the exported program's
+    return of each, a column ``exported_return``) and ``<name>.json`` (the summary)."""
     out = run.run_dir / EVAL_DIR
     out.mkdir(exist_ok=True)
     name = f"f{run.frames}_h{horizon}_n{returns.numel()}_s{seed}"
     with (out / f"{name}.csv").open("w", newline="") as f:
         writer = csv.writer(f)
-        writer.writerow(["episode", "seed", "return", "length"])
+        writer.writerow(
+            ["episode", "seed", "return", "length"]
+            + (["exported_return"] if exported is not None else [])
+        )
         for i, (ret, length) in enumerate(zip(returns.tolist(), lengths.tolist())):
-            writer.writerow([i, seed + i, repr(ret), length])
+            extra = [] if exported is None else [repr(exported[i].item())]
+            writer.writerow([i, seed + i, repr(ret), length, *extra])
     low, high = confidence_interval(returns)
     summary = {
         "command": command,
@@ -175,6 +186,30 @@ def write_episodes(run: TrainedRun, returns, lengths, horizon: int, seed: int, c
     }
     (out / f"{name}.json").write_text(json.dumps(summary, indent=2) + "\n")
     return out / f"{name}.csv", summary
+
+
+def check_export(run: TrainedRun, program: Path, episodes: int, horizon: int, seed: int):
+    """The exported program on the same test episodes as the actor it was exported from, with
+    the actor's actions clamped to the action bounds as the program's are (MuJoCo's control
+    cost reads the unclamped action, so the plain actor's returns differ where it leaves the
+    bounds): the program's return of each episode, and one line with both means and the
+    largest gap of one episode's return."""
+    act_dim = _act_dim(run)
+    policies = {
+        "exported program": as_tensordict_policy(torch.export.load(program).module()),
+        "clamped actor": as_tensordict_policy(deterministic_policy(run.actor, act_dim)),
+    }
+    returns = {
+        name: run_episodes(run, episodes, horizon, seed, policy, name)[0]
+        for name, policy in policies.items()
+    }
+    exported, clamped = returns.values()
+    gap = (exported - clamped).abs().max().item()
+    return exported, (
+        f"exported program on the same episodes: {exported.mean().item():.1f}; the actor, its "
+        f"actions clamped to the bounds as the program's are: {clamped.mean().item():.1f} "
+        f"(largest gap of one episode's return: {gap:.3g})"
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -202,7 +237,10 @@ def main(argv: list[str] | None = None) -> int:
 
     if not args.no_eval:
         returns, lengths = run_episodes(run, episodes, horizon, seed)
-        table, summary = write_episodes(run, returns, lengths, horizon, seed, command)
+        exported = None
+        if args.export is not None:
+            exported, check = check_export(run, args.export, episodes, horizon, seed)
+        table, summary = write_episodes(run, returns, lengths, horizon, seed, command, exported)
         low, high = summary["ci95"]
         print(
             f"test return (horizon {horizon}, {episodes} episodes, seeds {seed}..{seed + episodes - 1})"
@@ -210,6 +248,8 @@ def main(argv: list[str] | None = None) -> int:
             f"(95 % CI [{low:.1f}, {high:.1f}])"
         )
         written.append(f"episodes: {table} (summary and command: {table.with_suffix('.json')})")
+        if exported is not None:
+            print(check)
 
     if args.video is not None:
         clips, fps = record_episodes(

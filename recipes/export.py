@@ -15,6 +15,7 @@ import copy
 from pathlib import Path
 
 import torch
+from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import ProbabilisticActor
@@ -46,6 +47,20 @@ def action_bounds(actor: ProbabilisticActor, act_dim: int) -> tuple[torch.Tensor
     return low.reshape(-1)[-act_dim:].float(), high.reshape(-1)[-act_dim:].float()
 
 
+def deterministic_policy(actor: ProbabilisticActor, act_dim: int) -> DeterministicPolicy:
+    """The module :func:`export_policy` exports, in eager mode: a frozen copy of ``actor``
+    (its actions carry no autograd history, and ``actor`` is untouched), clamped to its
+    action bounds."""
+    frozen = copy.deepcopy(actor).requires_grad_(False)
+    return DeterministicPolicy(frozen, *action_bounds(actor, act_dim)).eval()
+
+
+def as_tensordict_policy(policy: nn.Module) -> TensorDictModule:
+    """``observation -> action`` on TensorDicts: an exported program (``.module()``) or
+    :func:`deterministic_policy` as a policy for TorchRL envs."""
+    return TensorDictModule(policy, in_keys=["observation"], out_keys=["action"])
+
+
 def export_policy(actor: ProbabilisticActor, obs_dim: int, act_dim: int, path: str | Path) -> Path:
     """Writes ``actor``'s deterministic policy to ``path`` as a ``torch.export`` program
     (``torch.export.save``) with a dynamic batch dimension.
@@ -55,9 +70,7 @@ def export_policy(actor: ProbabilisticActor, obs_dim: int, act_dim: int, path: s
         obs_dim, act_dim: the observation and action sizes.
         path: the ``.pt2`` file to write.
     """
-    # a frozen copy: the program's actions carry no autograd history (and ``actor`` is untouched)
-    frozen = copy.deepcopy(actor).requires_grad_(False)
-    policy = DeterministicPolicy(frozen, *action_bounds(actor, act_dim)).eval()
+    policy = deterministic_policy(actor, act_dim)
     example = torch.zeros(2, obs_dim)
     batch = torch.export.Dim("batch", min=1)
     with torch.no_grad():

@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from contextlib import contextmanager
-from functools import partial
+from functools import cache, partial
 
 import gymnasium as gym
 import torch
@@ -67,6 +67,8 @@ def make_env(
     (:class:`normalization.RunningObsNorm`), not in the env.
     """
     options = {"render_mode": render_mode} if render_mode is not None else {}
+    if render_mode == "rgb_array":
+        options.update(tracking_camera(name))
     if render_size is not None:
         options.update(width=int(render_size), height=int(render_size))
     venv = SyncVectorEnv(
@@ -85,6 +87,28 @@ def make_env(
     if seed is not None:
         env.set_seed(seed)
     return env
+
+
+TRACKING_CAMERA = "track"  # the MuJoCo v5 models' camera that follows the agent's torso
+
+
+@cache
+def tracking_camera(name: str) -> dict[str, str]:
+    """``{"camera_name": "track"}`` where the env's MuJoCo model has a tracking camera, else
+    ``{}``. Gymnasium renders ``rgb_array`` frames from a free camera (``camera_id=-1``), from
+    which a walking agent soon walks out of view; the model's own ``track`` camera follows it
+    (Walker2d, Hopper, HalfCheetah, Ant and Humanoid v5 have one)."""
+    import mujoco  # gymnasium's MuJoCo envs import it anyway; other envs never need it
+
+    env = gym.make(name, disable_env_checker=True)
+    try:
+        model = getattr(env.unwrapped, "model", None)
+        if not isinstance(model, mujoco.MjModel):
+            return {}
+        found = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, TRACKING_CAMERA) >= 0
+        return {"camera_name": TRACKING_CAMERA} if found else {}
+    finally:
+        env.close()
 
 
 def make_collector(

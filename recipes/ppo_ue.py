@@ -38,7 +38,12 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl.objectives.value import GAE
 from tqdm import tqdm
 
-from recipes.config_checks import ConfigError, config_store_clashes, validate
+from recipes.config_checks import (
+    ConfigError,
+    config_store_clashes,
+    renamed_group_override,
+    validate,
+)
 from recipes.evaluation import Evaluator, first_test_seed
 from recipes.factories import (
     make_collector,
@@ -87,6 +92,10 @@ def main() -> None:
             "recipes/ppo_ue.py in a process that does not import them.",
             file=sys.stderr,
         )
+        raise SystemExit(2)
+    renamed = renamed_group_override(sys.argv[1:])
+    if renamed:
+        print(renamed, file=sys.stderr)
         raise SystemExit(2)
     run()
 

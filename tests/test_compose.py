@@ -58,6 +58,8 @@ def build(kind: str, gate, postproc):
     two = [make_pendulum_env, make_pendulum_env]
     if kind == "Collector":
         return Collector(make_pendulum_env, gate, **kwargs)
+    if kind == "Collector:compile_policy":  # the recipe's compile.policy
+        return Collector(make_pendulum_env, gate, compile_policy=True, **kwargs)
     if kind == "MultiSyncCollector-1":
         return MultiSyncCollector([make_pendulum_env], gate, **kwargs)
     if kind == "MultiSyncCollector-2":
@@ -110,6 +112,7 @@ def collect_and_check(collector, gate, sched):
 
 SYNCHRONOUS = [
     "Collector",
+    "Collector:compile_policy",
     "MultiSyncCollector-1",
     "MultiSyncCollector-2",
     "backend=process:sync",
@@ -122,9 +125,13 @@ def test_synchronous_collectors_run_ppo_ue_exactly(kind):
     torch.manual_seed(0)
     gate = pendulum_gate()
     sched = ThresholdScheduler(gate, uncertainty=float(U))
+    traced = []  # whether torch.compile traced the gate (the hook runs while it traces)
+    if kind.startswith("Collector"):  # in this process (a hook would not pickle to workers)
+        gate.register_forward_pre_hook(lambda *_: traced.append(torch.compiler.is_compiling()))
     collector = build(kind if kind != "backend=direct" else "Collector", gate, sched)
     collector.set_seed(0)
     collect_and_check(collector, gate, sched)
+    assert any(traced) == (kind == "Collector:compile_policy")
 
 
 def gym_pendulum(transform=None):

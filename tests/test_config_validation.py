@@ -69,6 +69,10 @@ if not torch.cuda.is_available():
     BAD_CONFIGS.append(
         (["device=cuda"], "device='cuda' is invalid: a CUDA device, and this machine has none")
     )
+BAD_CONFIGS += [  # the renamed groups: the old name gets the new one
+    (["loss=a2c"], "loss=a2c: the config group 'loss' is named 'objective'; pass objective=a2c"),
+    (["logger=csv"], "logger=csv: the config group 'logger' is named 'log'; pass log=csv"),
+]
 
 
 @pytest.mark.parametrize(

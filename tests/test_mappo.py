@@ -73,25 +73,33 @@ def test_u1_is_plain_mappo_bit_for_bit(mappo_run, tmp_path):
     gated = trained(tmp_path / "u1", "ue.uncertainty=1.0")
     plain = trained(tmp_path / "plain", "ue.gate=false")
 
-    def rows(run):
-        return [{k: v for k, v in r.items() if k not in TIME_COLUMNS | UE_COLUMNS}
-                for r in read_csv(run / "metrics.csv")]  # fmt: skip
-
-    assert rows(gated) == rows(plain)
+    assert without_gate_columns(gated) == without_gate_columns(plain)
     assert read_csv(gated / "test.csv") == read_csv(plain / "test.csv")
     assert all(r["tau"] == "nan" for r in read_csv(plain / "metrics.csv"))
-    assert rows(gated) != rows(mappo_run)  # and U = 0.96 is not plain MAPPO
+    assert without_gate_columns(gated) != without_gate_columns(mappo_run)  # U = 0.96 is not
 
 
-def test_ippo_with_per_agent_parameters_trains(tmp_path):
-    run = trained(tmp_path / "ippo", "model.algorithm=ippo", "model.share_params=false",
-                  "collector.total_frames=1200")  # fmt: skip
+def without_gate_columns(run: Path) -> list[dict]:
+    return [{k: v for k, v in r.items() if k not in TIME_COLUMNS | UE_COLUMNS}
+            for r in read_csv(run / "metrics.csv")]  # fmt: skip
+
+
+def test_ippo_with_per_agent_parameters_trains_and_at_u1_is_plain_ippo(tmp_path):
+    ippo = ("model.algorithm=ippo", "model.share_params=false")
+    run = trained(tmp_path / "ippo", *ippo)
     metrics = read_csv(run / "metrics.csv")
-    assert [int(r["frames"]) for r in metrics] == [600, 1200]
+    assert [int(r["frames"]) for r in metrics] == [600, 1200, 1800]
+    assert float(metrics[-1]["tau"]) > 0.0  # from batch 3 on the gate engages
     state = torch.load(run / "checkpoint.pt", weights_only=False)
     # per-agent parameters: the MultiAgentMLP keeps one set per agent (3 agents)
     weights = [v for k, v in state["policy"].items() if k.endswith("weight") and v.dim() == 3]
     assert weights and all(w.shape[0] == 3 for w in weights)
+    # U = 1 through the gate and the scheduler is IPPO without them, bit for bit
+    gated = trained(tmp_path / "u1", *ippo, "ue.uncertainty=1.0")
+    plain = trained(tmp_path / "plain", *ippo, "ue.gate=false")
+    assert without_gate_columns(gated) == without_gate_columns(plain)
+    assert read_csv(gated / "test.csv") == read_csv(plain / "test.csv")
+    assert without_gate_columns(gated) != without_gate_columns(run)
 
 
 def test_a_run_resumes_from_its_checkpoint_with_contiguous_iterations(mappo_run, tmp_path):

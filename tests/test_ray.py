@@ -71,6 +71,7 @@ def test_ray_backend_runs_ppo_ue_exactly_when_synchronous_and_never_yields_a_sta
 ):
     import ray
     from torchrl.collectors import Collector
+    from torchrl.collectors.distributed import RayCollector
 
     ray.init(address=ray_cluster, log_to_driver=False)
     kwargs = {
@@ -84,6 +85,12 @@ def test_ray_backend_runs_ppo_ue_exactly_when_synchronous_and_never_yields_a_sta
         sched = ThresholdScheduler(gate, uncertainty=float(U))
         collector = Collector(two, gate, backend="ray", sync=True, postproc=sched, **kwargs)
         collector.update_policy_weights_()  # the weight sync set up before the first batch
+        collect_and_check(collector, gate, sched)
+        # TorchRL's RayCollector itself, built directly, synchronous
+        gate = pendulum_gate()
+        sched = ThresholdScheduler(gate, uncertainty=float(U))
+        collector = RayCollector(two, gate, sync=True, postproc=sched, **kwargs)
+        collector.update_policy_weights_()
         collect_and_check(collector, gate, sched)
         # asynchronous (Ray's default): the postproc runs on the driver, uncopied; a batch
         # gated by an earlier state is refused when it arrives

@@ -64,6 +64,22 @@ def test_smoke_run_writes_all_outputs(tmp_path, loss):
     assert (tmp_path / "logs").is_dir()  # the TorchRL logger's own output
 
 
+def test_the_tensorboard_logger_gets_pu_and_the_test_return(tmp_path):
+    pytest.importorskip("tensorboard")  # the tensorboard extra, part of test
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    run_recipe_here(tmp_path, "log=tensorboard")
+    (events,) = {p.parent for p in (tmp_path / "logs").rglob("events.out.tfevents.*")}
+    scalars = EventAccumulator(str(events)).Reload()
+    pu = scalars.Scalars("posterior_uncertainty")
+    assert [e.step for e in pu] == [256, 512, 768, 1024] and pu[0].value == 1.0
+    metrics = read_csv(tmp_path / "metrics.csv")
+    assert [e.value for e in pu] == pytest.approx(
+        [float(r["posterior_uncertainty"]) for r in metrics]
+    )
+    assert [e.step for e in scalars.Scalars("test_return")] == [512, 1024]
+
+
 def test_resume_continues_the_run_and_appends(tmp_path):
     run_recipe_here(tmp_path, "collector.total_frames=512", "policy.annealing_frames=1024")
     first = torch.load(tmp_path / "checkpoint.pt", weights_only=False)

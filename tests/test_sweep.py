@@ -27,8 +27,8 @@ def sweep(sweep_dir: Path, *overrides: str) -> subprocess.CompletedProcess:
     return proc
 
 
-JOBLIB = ("hydra/launcher=joblib", "hydra.launcher.n_jobs=2", "seed=0",
-          "ue.uncertainty=0.9,1.0,1.5")  # fmt: skip
+# the studies' own launcher (joblib, one job per available core)
+JOBLIB = ("hydra/launcher=joblib_cores", "seed=0", "ue.uncertainty=0.9,1.0,1.5")
 
 
 @pytest.mark.xdist_group("ray")  # its sweep is also tests/test_ray.py's reference
@@ -188,11 +188,16 @@ def launcher_config(*overrides: str) -> dict:
 
 def test_the_studies_take_the_slurm_and_ray_launchers_whole():
     """The sweeps' joblib default (n_jobs) does not leak into another launcher's node."""
-    slurm = launcher_config("experiment=standard_sweep", "hydra/launcher=slurm_study")
-    assert slurm["_target_"].endswith("SlurmLauncher") and "n_jobs" not in slurm
-    assert (slurm["cpus_per_task"], slurm["tasks_per_node"], slurm["nodes"]) == (1, 1, 1)
-    assert slurm["max_num_timeout"] >= 1 and slurm["additional_parameters"] == {"requeue": True}
-    assert slurm["signal_delay_s"] >= 60 and slurm["timeout_min"] >= 60 and slurm["mem_gb"] >= 2
-    ray = launcher_config("experiment=paper_sweep", "hydra/launcher=ray_cluster")
-    assert ray["_target_"].endswith("RayLauncher") and "n_jobs" not in ray
-    assert ray["ray"]["remote"] == {"num_cpus": 1, "max_retries": 0}
+    for study in ("experiment=paper_sweep", "experiment=standard_sweep"):
+        slurm = launcher_config(study, "hydra/launcher=slurm_study")
+        assert slurm["_target_"].endswith("SlurmLauncher") and "n_jobs" not in slurm
+        assert (slurm["cpus_per_task"], slurm["tasks_per_node"], slurm["nodes"]) == (1, 1, 1)
+        assert slurm["max_num_timeout"] >= 1
+        assert slurm["additional_parameters"] == {"requeue": True}
+        assert slurm["signal_delay_s"] >= 60 and slurm["timeout_min"] >= 60
+        assert slurm["mem_gb"] >= 2
+        ray = launcher_config(study, "hydra/launcher=ray_cluster")
+        assert ray["_target_"].endswith("RayLauncher") and "n_jobs" not in ray
+        assert ray["ray"]["remote"] == {"num_cpus": 1, "max_retries": 0}
+        joblib = launcher_config(study)  # the studies' default: one job per available core
+        assert joblib["_target_"].endswith("JoblibLauncher") and joblib["n_jobs"] == "${cores:}"

@@ -128,6 +128,33 @@ def test_video_records_the_first_test_episode(recipe_run, tmp_path, capsys):
     assert len({f.tobytes() for f in frames}) > 1  # the cheetah moves
 
 
+def test_videos_keep_a_walker_in_view_wherever_it_walks():
+    """Frames come from the model's tracking camera: a Walker2d moved 20 m along its track, as
+    at the end of a long episode, is still in the picture (gymnasium's default free camera
+    shows an empty floor there)."""
+    from recipes.factories import make_env, tracking_camera
+    from recipes.video import use_headless_gl
+
+    use_headless_gl()
+    assert tracking_camera("Walker2d-v5") == {"camera_name": "track"}
+    assert tracking_camera("Pendulum-v1") == {}
+    env = make_env("Walker2d-v5", 1, 1000, seed=0, render_mode="rgb_array", render_size=96)
+    walker = env.venv.envs[0].unwrapped
+    env.reset()
+
+    def walker_pixels() -> int:  # the brown body and the pink feet; the floor and sky are not
+        frame = env.render()[0].astype(int)
+        return int(((frame[..., 0] - frame[..., 1]) > 30).sum())
+
+    at_start = walker_pixels()
+    qpos = walker.data.qpos.copy()
+    qpos[0] += 20.0
+    walker.set_state(qpos, walker.data.qvel)
+    far = walker_pixels()
+    env.close()
+    assert at_start > 50 and far > 0.8 * at_start, (at_start, far)
+
+
 def test_training_logs_a_clip_at_each_evaluation(recipe_run):
     videos = sorted((recipe_run / "logs" / "torchrl_ue" / "videos").glob("*.mp4"))
     assert [v.name for v in videos] == ["test_episode_1024.mp4", "test_episode_512.mp4"]
@@ -180,6 +207,55 @@ def test_export_runs_with_torch_alone(trainer_run, tmp_path, capsys):
     error, steps, loaded = proc.stdout.split(maxsplit=2)
     assert float(error) <= 1e-6
     assert int(steps) >= 1 and loaded.strip() == "[]"
+
+
+def readme_gymnasium_snippet() -> str:
+    """The README's snippet that replays the exported program's test episodes in gymnasium."""
+    text = (ROOT / "README.md").read_text()
+    (snippet,) = [b for b in text.split("```python\n")[1:] if "env.reset(seed=" in b]
+    return snippet.split("```")[0]
+
+
+def test_export_of_a_normalised_run_is_the_clamped_actor_on_its_test_episodes(
+    recipe_run, tmp_path, capsys
+):
+    out = tmp_path / "cheetah.pt2"
+    code, stdout, _ = evaluate(recipe_run, "--export", out, "--seed", 11, capsys=capsys)
+    assert code == 0
+    # the program's actions: the actor's (observation normalisation inside), clamped
+    run = load_run(recipe_run)
+    program = torch.export.load(out).module()
+    observations = torch.randn(500, 17, generator=torch.Generator().manual_seed(0)) * 3
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        actions = run.actor(TensorDict(observation=observations, batch_size=[500]))["action"]
+    assert actions.abs().max() > 1  # some leave the bounds: the clamp is tested
+    assert torch.allclose(program(observations), actions.clamp(-1, 1), atol=1e-6)
+    # its returns, printed beside the clamped actor's on the same episodes
+    (line,) = [x for x in stdout.splitlines() if x.startswith("exported program on the same")]
+    assert float(line.rsplit(": ", 1)[1].rstrip(")")) <= 1e-4, line
+    rows = read_csv(recipe_run / "eval" / "f1024_h64_n2_s11.csv")
+    assert [int(r["seed"]) for r in rows] == [11, 12] and "exported_return" in rows[0]
+    # the README's snippet replays one-episode evaluations in plain gymnasium, from the seeds
+    for seed in (11, 12):
+        code, _, _ = evaluate(
+            recipe_run, "--export", out, "--episodes", 1, "--seed", seed, capsys=capsys
+        )
+        assert code == 0
+    for seed in (11, 12):
+        table = recipe_run / "eval" / f"f1024_h64_n1_s{seed}.csv"
+        snippet = readme_gymnasium_snippet().replace(
+            '"DIR", "DIR/eval/f1000448_h1000_n1_s1000003.csv", "Walker2d-v5", 1000',
+            f'"{tmp_path}", "{table}", "HalfCheetah-v5", 64',
+        )
+        proc = subprocess.run(
+            [sys.executable, "-c", snippet.replace("policy.pt2", "cheetah.pt2")],
+            capture_output=True, text=True, timeout=120,
+        )  # fmt: skip
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        ((episode, exported, ret),) = [line.split() for line in proc.stdout.splitlines()]
+        (row,) = read_csv(table)
+        assert int(episode) == 0 and float(exported) == float(row["exported_return"])
+        assert float(ret) == pytest.approx(float(exported), rel=1e-4, abs=1e-3)
 
 
 def test_export_keeps_tanh_normal_bounds_and_any_batch(tmp_path):

@@ -26,6 +26,7 @@ eval:
 hydra:
   sweep:
     dir: results/walker2d-paper/runs-stock   # the current code's sweep (runs/: the earlier code's)
+    # ^ the committed study, every run complete: a new study needs its own, hydra.sweep.dir=DIR
     subdir: u${ue.uncertainty}_seed${seed}
   sweeper:
     params:

@@ -1,8 +1,8 @@
 # @package _global_
 # The standard-PPO study: experiment=standard on the five MuJoCo v5 tasks x 3 values of U x seeds.
-#   python -m recipes.ppo_ue -m experiment=standard_sweep
-#   python -m recipes.ppo_ue -m experiment=standard_sweep seed='range(5,10)'     # seeds 5-9
-#   python -m recipes.ppo_ue -m experiment=standard_sweep hydra/launcher=slurm_study   # on Slurm
+#   python recipes/ppo_ue.py -m experiment=standard_sweep
+#   python recipes/ppo_ue.py -m experiment=standard_sweep seed='range(5,10)'     # seeds 5-9
+#   python recipes/ppo_ue.py -m experiment=standard_sweep hydra/launcher=slurm_study   # on Slurm
 # Re-launching skips finished runs and resumes unfinished ones (resume: auto); a failed run leaves
 # a FAILED file and the sweep goes on.
 defaults:
@@ -25,6 +25,7 @@ compile:              # the study's training code, the same for seeds 0-9: the l
 hydra:
   sweep:
     dir: results/mujoco-v5/runs
+    # ^ the committed study, every run complete: a new study needs its own, hydra.sweep.dir=DIR
     subdir: ${hydra:runtime.choices.env}/u${ue.uncertainty}_seed${seed}
   sweeper:
     params:
