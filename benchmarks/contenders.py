@@ -104,7 +104,7 @@ def gate_forward(frames: int, n_envs: int, horizon: int, seed: int = 0) -> dict:
     from tensordict import TensorDict
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-    from recipes.factories import make_actor, make_env, make_obs_norm
+    from recipes.builders.factories import make_actor, make_env, make_obs_norm
     from torchrl_ue import UncertaintyGate
 
     torch.set_num_threads(1)

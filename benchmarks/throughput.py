@@ -250,7 +250,7 @@ def paired_interval(
 def machine() -> str:
     import torch
 
-    from recipes.run_io import cpu_model
+    from recipes.runs.files import cpu_model
 
     gpu = f", {torch.cuda.get_device_name()}" if torch.cuda.is_available() else ", no GPU"
     return (

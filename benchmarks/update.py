@@ -6,7 +6,7 @@ with the recipe's own builders and gradient step, against the update's bare arit
 
 Rows, each over ``--updates`` updates after one warm-up update (where a compile happens):
 
-- ``eager, split``: the recipe's step, ``recipes.update.make_update``, unrolled so that each part
+- ``eager, split``: the recipe's step, ``recipes.builders.update.make_update``, unrolled so that each part
   can be timed with ``time.perf_counter`` around it: ``loss(batch)`` and the sum of its
   ``loss_*`` terms, ``zero_grad()``, ``backward()``, ``clip_grad_norm_`` per network,
   ``Adam(fused=True).step()`` (on a GPU each timestamp waits for the device);
@@ -29,9 +29,9 @@ import torch
 from hydra import compose, initialize_config_dir
 from tensordict import TensorDict
 
-from recipes.factories import make_loss, make_models, resolve_device
+from recipes.builders.factories import make_loss, make_models, resolve_device
+from recipes.builders.update import make_optimizer, make_update
 from recipes.ppo_ue import CONFIGS
-from recipes.update import make_optimizer, make_update
 
 BATCH = 2048
 PARTS = ("forward", "zero_grad", "backward", "clip", "step")

@@ -13,7 +13,7 @@ env:
 frames_per_batch: 2048
 minibatch_size: 64
 
-policy:                     # the recipe's actor and critic (recipes/factories.make_actor_for)
+policy:                     # the recipe's actor and critic (recipes/builders/factories.make_actor_for)
   hidden: [64, 64]
   activation: tanh
   head_gain: 0.01
@@ -26,7 +26,7 @@ critic:
   hidden: [64, 64]
   activation: tanh
 
-test:                       # deterministic test episodes (recipes/trainer_hooks.TestEpisodes)
+test:                       # deterministic test episodes (recipes/evaluation/trainer_hooks.TestEpisodes)
   interval: 100_000         # frames; there is always one after the last batch
   episodes: 10
   max_steps: ${env.max_episode_steps}
@@ -47,8 +47,8 @@ trainer:
   save_trainer_interval: 100_000
   save_trainer_file: ${hydra:runtime.output_dir}/trainer.pt
   hooks:                             # the recipe's train_return and test_return_mean
-    - _target_: recipes.trainer_hooks.EpisodeReturns
-    - _target_: recipes.trainer_hooks.TestEpisodes
+    - _target_: recipes.evaluation.trainer_hooks.EpisodeReturns
+    - _target_: recipes.evaluation.trainer_hooks.TestEpisodes
       env_name: ${env.name}
       episodes: ${test.episodes}
       max_steps: ${test.max_steps}
@@ -56,13 +56,13 @@ trainer:
       seed: ${trainer.seed}
       run_dir: ${hydra:runtime.output_dir}
   actor_network:
-    _target_: recipes.factories.make_actor_for
+    _target_: recipes.builders.factories.make_actor_for
     _partial_: true
     env_name: ${env.name}
     max_episode_steps: ${env.max_episode_steps}
     policy_cfg: ${policy}
   critic_network:
-    _target_: recipes.factories.make_critic_for
+    _target_: recipes.builders.factories.make_critic_for
     _partial_: true
     env_name: ${env.name}
     max_episode_steps: ${env.max_episode_steps}
@@ -71,7 +71,7 @@ trainer:
     _target_: torchrl.collectors.Collector
     _partial_: true
     create_env_fn:
-      _target_: recipes.factories.make_env
+      _target_: recipes.builders.factories.make_env
       _partial_: true
       name: ${env.name}
       num_envs: ${env.num_envs}

@@ -5,6 +5,6 @@ Installed with the project (``pip install -e .``), so that the helpers are impor
 alike, with no path set by hand.
 """
 
-from recipes.cores import register_resolvers
+from recipes.runs.cores import register_resolvers
 
 register_resolvers()  # ${cores:}, ${workers:...}, ${per_worker:...} in configs/

@@ -30,10 +30,10 @@ import torch
 from scipy import stats
 from tqdm import tqdm
 
-from recipes.evaluation import episode_blocks, run_block
-from recipes.export import as_tensordict_policy, deterministic_policy, export_policy
-from recipes.trained import RunLoadError, TrainedRun, load_run
-from recipes.video import (
+from recipes.evaluation.episodes import episode_blocks, run_block
+from recipes.evaluation.export import as_tensordict_policy, deterministic_policy, export_policy
+from recipes.evaluation.trained import RunLoadError, TrainedRun, load_run
+from recipes.evaluation.video import (
     VideoUnavailable,
     check_rendering,
     record_episodes,

@@ -7,7 +7,7 @@
 
 Shaped like TorchRL's ``sota-implementations/multiagent/mappo_ippo.py``: a ``VmasEnv``, a
 ``MultiAgentMLP`` actor and critic, a ``Collector`` whose ``postproc`` expands the env's done
-flags to the agents (:class:`recipes.agent_dones.AgentDones`) and runs the gate's
+flags to the agents (:class:`recipes.builders.agent_dones.AgentDones`) and runs the gate's
 ``ThresholdScheduler``, ``ClipPPOLoss`` on the agents' keys with its GAE, epochs of minibatches
 from a ``ReplayBuffer``. The gate makes one explore decision per (env, agent) state and ranks
 τ over the batch's agent states (docs/algorithm.md, rule 14). The run directory holds
@@ -33,21 +33,21 @@ from torchrl.envs import Compose
 from torchrl.objectives import ClipPPOLoss, ValueEstimators
 from tqdm import tqdm
 
-from recipes.agent_dones import AgentDones
-from recipes.config_checks import ConfigError
-from recipes.evaluation import first_test_seed
-from recipes.guards import NonFiniteError, require_finite
-from recipes.mappo_checks import validate_mappo
-from recipes.quiet import silence_known_noise
-from recipes.run_exit import FAILED, fail, hold, resume_state, sweep_job
-from recipes.run_io import (
+from recipes.builders.agent_dones import AgentDones
+from recipes.builders.vmas_factories import TestEpisodes, episode_returns, make_env, make_models
+from recipes.checks.mappo_ue_config import validate_mappo
+from recipes.checks.ppo_ue_config import ConfigError
+from recipes.evaluation.episodes import first_test_seed
+from recipes.runs.ending import FAILED, fail, hold, resume_state, sweep_job
+from recipes.runs.files import (
     CSVTable,
     provenance,
     rng_state,
     save_checkpoint,
     set_rng_state,
 )
-from recipes.vmas_factories import TestEpisodes, episode_returns, make_env, make_models
+from recipes.runs.guards import NonFiniteError, require_finite
+from recipes.runs.quiet import silence_known_noise
 from torchrl_ue import ThresholdScheduler, UncertaintyGate
 
 CONFIGS = str(Path(__file__).resolve().parents[1] / "configs")

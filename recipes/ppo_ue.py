@@ -22,7 +22,7 @@ if __name__ == "__main__" and multiprocessing.get_start_method(allow_none=True) 
     # trainer's threads or open files. Set only when run as a script in a process that has not
     # chosen a start method yet (importing TorchRL chooses spawn): an importer keeps its own.
     multiprocessing.set_start_method("forkserver")
-    multiprocessing.set_forkserver_preload(["recipes.factories"])
+    multiprocessing.set_forkserver_preload(["recipes.builders.factories"])
 
 import copy
 import math
@@ -38,33 +38,39 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl.objectives.value import GAE
 from tqdm import tqdm
 
-from recipes.config_checks import (
-    ConfigError,
-    config_store_clashes,
-    renamed_group_override,
-    validate,
-)
-from recipes.evaluation import Evaluator, first_test_seed
-from recipes.factories import (
+from recipes.builders.factories import (
     make_collector,
     make_loss,
     make_models,
     resolve_device,
     scale_schedule,
 )
-from recipes.guards import NonFiniteError, require_finite
-from recipes.quiet import silence_known_noise
-from recipes.run_exit import FAILED, fail, hold, resume_state, sweep_job
-from recipes.run_io import (
+from recipes.builders.update import make_optimizer, make_update, set_lr
+from recipes.checks.ppo_ue_config import (
+    ConfigError,
+    config_store_clashes,
+    renamed_group_override,
+    validate,
+)
+from recipes.evaluation.episodes import Evaluator, first_test_seed
+from recipes.evaluation.trained import next_commands
+from recipes.evaluation.video import (
+    VideoUnavailable,
+    check_rendering,
+    log_clip,
+    make_logger,
+    record_episodes,
+)
+from recipes.runs.ending import FAILED, fail, hold, resume_state, sweep_job
+from recipes.runs.files import (
     CSVTable,
     provenance,
     rng_state,
     save_checkpoint,
     set_rng_state,
 )
-from recipes.trained import next_commands
-from recipes.update import make_optimizer, make_update, set_lr
-from recipes.video import VideoUnavailable, check_rendering, log_clip, make_logger, record_episodes
+from recipes.runs.guards import NonFiniteError, require_finite
+from recipes.runs.quiet import silence_known_noise
 from torchrl_ue import ThresholdScheduler, UncertaintyGate
 
 CONFIGS = str(Path(__file__).resolve().parents[1] / "configs")

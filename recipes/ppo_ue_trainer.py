@@ -24,9 +24,9 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig
 
 import torchrl_ue.trainers  # noqa: F401  (registers the trainer configs)
-from recipes.config_checks import ConfigError
-from recipes.trained import next_commands
-from recipes.trainer_checks import validate_trainer
+from recipes.checks.ppo_ue_config import ConfigError
+from recipes.checks.trainer_config import validate_trainer
+from recipes.evaluation.trained import next_commands
 
 CONFIGS = str(Path(__file__).resolve().parents[1] / "configs")
 HYDRA_FILES = {".hydra", "ppo_ue_trainer.log"}  # what Hydra writes into a run dir at start

@@ -110,7 +110,7 @@ def test_bad_config_leaves_an_existing_run_untouched(tmp_path):
 def test_compiling_without_a_cpp_compiler_is_refused_naming_the_keys(monkeypatch):
     from hydra import compose, initialize_config_dir
 
-    from recipes import config_checks
+    from recipes.checks import ppo_ue_config as config_checks
     from tests.recipe_helpers import ROOT
 
     monkeypatch.setattr(config_checks, "cpp_compiler", lambda: None)

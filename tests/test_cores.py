@@ -8,7 +8,7 @@ import pytest
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-from recipes.cores import available_cores, per_worker, register_resolvers, workers_for
+from recipes.runs.cores import available_cores, per_worker, register_resolvers, workers_for
 from tests.recipe_helpers import ROOT
 
 

@@ -11,8 +11,8 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
-from recipes.evaluation import Evaluator, episode_blocks
-from recipes.factories import make_actor, make_env, make_obs_norm
+from recipes.builders.factories import make_actor, make_env, make_obs_norm
+from recipes.evaluation.episodes import Evaluator, episode_blocks
 from tests.recipe_helpers import ROOT, process_tree, recipe_command
 
 

@@ -20,8 +20,8 @@ def imported_modules(path: Path) -> set[str]:
 
 
 def test_training_half_imports_nothing_from_the_analysis_half():
-    training = sorted(RECIPES.glob("*.py"))
-    assert {p.name for p in training} >= {"ppo_ue.py", "factories.py", "run_io.py"}
+    training = sorted(p for p in RECIPES.rglob("*.py") if "analysis" not in p.parts)
+    assert {p.name for p in training} >= {"ppo_ue.py", "mappo_ue.py", "evaluate.py"}
     offenders = {
         p.name: sorted(m for m in imported_modules(p) if m.startswith("recipes.analysis"))
         for p in training

@@ -259,7 +259,7 @@ def test_the_scheduler_and_agent_dones_compose_in_either_order():
     so both orders give the same batches and thresholds."""
     from torchrl.envs import Compose
 
-    from recipes.agent_dones import AgentDones
+    from recipes.builders.agent_dones import AgentDones
 
     runs = []
     for order in ("dones first", "scheduler first"):

@@ -1,6 +1,6 @@
 import torch
 
-from recipes.normalization import RunningObsNorm
+from recipes.builders.normalization import RunningObsNorm
 
 
 def test_batched_updates_match_the_whole_data():

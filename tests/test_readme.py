@@ -19,9 +19,13 @@ README = ROOT / "README.md"
 CONFIGS = str(ROOT / "configs")
 # the Hydra apps: their config and their own config check (module, function)
 HYDRA_APPS = {
-    "recipes/ppo_ue.py": ("config", "recipes.config_checks", "validate"),
-    "recipes/mappo_ue.py": ("mappo_ue", "recipes.mappo_checks", "validate_mappo"),
-    "recipes/ppo_ue_trainer.py": ("ppo_ue_trainer", "recipes.trainer_checks", "validate_trainer"),
+    "recipes/ppo_ue.py": ("config", "recipes.checks.ppo_ue_config", "validate"),
+    "recipes/mappo_ue.py": ("mappo_ue", "recipes.checks.mappo_ue_config", "validate_mappo"),
+    "recipes/ppo_ue_trainer.py": (
+        "ppo_ue_trainer",
+        "recipes.checks.trainer_config",
+        "validate_trainer",
+    ),
 }
 ARGPARSE_APPS = {"recipes/evaluate.py": ("recipes.evaluate", "parser")}
 # set-up lines of the first screen that need no check beyond being these
@@ -81,7 +85,7 @@ def check_hydra_app(script: str, args: list[str]) -> None:
         del cfg["hydra"]
     import torch
 
-    from recipes.config_checks import ConfigError
+    from recipes.checks.ppo_ue_config import ConfigError
 
     if "device=cuda" in overrides and not torch.cuda.is_available():
         with pytest.raises(ConfigError, match="device='cuda' is invalid: a CUDA device"):

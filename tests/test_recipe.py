@@ -168,7 +168,7 @@ def test_minibatches_full_batch_is_the_batch_itself_else_a_partition(recipe_modu
 def test_provenance_names_the_loaded_code_not_a_later_checkout(monkeypatch):
     # a sweep worker imports the recipe once and keeps running that code after new commits:
     # `commit` is what the process loaded, `head` what the checkout holds at this start
-    from recipes import run_io
+    from recipes.runs import files as run_io
 
     monkeypatch.setattr(run_io, "_checked_out", lambda: "later00")
     row = run_io.provenance(4096)
@@ -195,7 +195,7 @@ def _smoke_cfg(*overrides):
 def test_the_losses_are_torchrls_own(loss, expected):
     import torchrl.objectives
 
-    from recipes.factories import make_loss, make_models
+    from recipes.builders.factories import make_loss, make_models
 
     cfg = _smoke_cfg(f"objective={loss}")
     actor, critic, _ = make_models(cfg)
@@ -205,7 +205,7 @@ def test_the_losses_are_torchrls_own(loss, expected):
 
 
 def test_device_auto_is_cuda_when_present_else_cpu():
-    from recipes.factories import resolve_device
+    from recipes.builders.factories import resolve_device
 
     expected = "cuda" if torch.cuda.is_available() else "cpu"
     assert resolve_device("auto").type == expected
@@ -213,7 +213,7 @@ def test_device_auto_is_cuda_when_present_else_cpu():
 
 
 def test_models_are_built_on_the_requested_device():
-    from recipes.factories import make_models
+    from recipes.builders.factories import make_models
 
     device = "cuda" if torch.cuda.is_available() else "cpu"
     actor, critic, norm = make_models(_smoke_cfg(), device=device)
@@ -327,7 +327,7 @@ def test_every_loss_and_experiment_takes_a_step_on_each_task(task):
     from hydra import compose, initialize_config_dir
     from torchrl.objectives.value import GAE
 
-    from recipes.factories import make_env, make_loss, make_models
+    from recipes.builders.factories import make_env, make_loss, make_models
     from torchrl_ue import ThresholdScheduler, UncertaintyGate
 
     losses = ("clip_ppo", "klpen_ppo", "a2c", "reinforce")

@@ -19,8 +19,8 @@ from hydra import compose, initialize_config_dir
 from torchrl.collectors import Collector, MultiAsyncCollector
 from torchrl.objectives import ClipPPOLoss
 
-from recipes.config_checks import ConfigError
-from recipes.factories import make_actor_for, make_critic_for, make_env
+from recipes.builders.factories import make_actor_for, make_critic_for, make_env
+from recipes.checks.ppo_ue_config import ConfigError
 from tests.recipe_helpers import ROOT
 
 TIME_LIMIT = 30  # seconds from start to exit, workers included
@@ -178,7 +178,7 @@ def trainer_config(*overrides: str):
     ],
 )  # fmt: skip
 def test_the_trainer_apps_bad_values_are_named_in_one_line(overrides, message):
-    from recipes.trainer_checks import validate_trainer
+    from recipes.checks.trainer_config import validate_trainer
 
     validate_trainer(trainer_config())  # the shipped config passes
     with pytest.raises(ConfigError) as err:

@@ -151,7 +151,7 @@ def test_nan_reward_stops_the_run_naming_iteration_and_quantity(
     tmp_path,
     monkeypatch,
 ):
-    from recipes import factories
+    from recipes.builders import factories
 
     make_env = factories.make_env
 

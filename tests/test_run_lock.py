@@ -9,7 +9,7 @@ import sys
 import time
 from pathlib import Path
 
-from recipes.run_lock import LOCK_FILE, RunLock
+from recipes.runs.lock import LOCK_FILE, RunLock
 from tests.recipe_helpers import RECIPE, ROOT, read_csv, recipe_command, run_recipe_here
 
 LONG = ("collector.total_frames=1000000", "policy.annealing_frames=4096")
@@ -43,7 +43,7 @@ def test_lock_is_exclusive_and_released():
                 [
                     sys.executable,
                     "-c",
-                    f"from recipes.run_lock import RunLock; RunLock({d!r}).acquire()",
+                    f"from recipes.runs.lock import RunLock; RunLock({d!r}).acquire()",
                 ],
                 capture_output=True,
                 text=True,

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from recipes.run_lock import LOCK_FILE
+from recipes.runs.lock import LOCK_FILE
 from tests.recipe_helpers import RECIPE, ROOT, read_csv, recipe_module, run_main_here  # noqa: F401
 
 TINY = ("experiment=smoke", "collector.total_frames=512", "eval.interval=512",
@@ -91,7 +91,7 @@ def test_paper_sweep_config_composes_the_papers_grid():
 
 
 def test_a_run_is_complete_by_its_csvs_only_with_every_final_horizon(tmp_path):
-    from recipes.run_io import finished_by_tables
+    from recipes.runs.files import finished_by_tables
 
     (tmp_path / "metrics.csv").write_text("iteration,frames\n1,256\n2,512\n")
     test_rows = "frames,test_return_mean,horizon\n256,1.0,2048\n512,2.0,2048\n"

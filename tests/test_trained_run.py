@@ -15,7 +15,7 @@ from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from recipes import evaluate as evaluate_app
-from recipes.trained import RunLoadError, load_actor, load_run
+from recipes.evaluation.trained import RunLoadError, load_actor, load_run
 from tests.recipe_helpers import ROOT, read_csv, run_recipe_here
 
 imageio = pytest.importorskip("imageio.v2")
@@ -132,8 +132,8 @@ def test_videos_keep_a_walker_in_view_wherever_it_walks():
     """Frames come from the model's tracking camera: a Walker2d moved 20 m along its track, as
     at the end of a long episode, is still in the picture (gymnasium's default free camera
     shows an empty floor there)."""
-    from recipes.factories import make_env, tracking_camera
-    from recipes.video import use_headless_gl
+    from recipes.builders.factories import make_env, tracking_camera
+    from recipes.evaluation.video import use_headless_gl
 
     use_headless_gl()
     assert tracking_camera("Walker2d-v5") == {"camera_name": "track"}
@@ -259,7 +259,7 @@ def test_export_of_a_normalised_run_is_the_clamped_actor_on_its_test_episodes(
 
 
 def test_export_keeps_tanh_normal_bounds_and_any_batch(tmp_path):
-    from recipes.export import export_policy
+    from recipes.evaluation.export import export_policy
     from tests.conftest import make_actor
 
     actor = make_actor("tanh_normal", obs_dim=3, act_dim=2)

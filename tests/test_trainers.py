@@ -24,9 +24,9 @@ from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.objectives import A2CLoss, ClipPPOLoss, ReinforceLoss
 from torchrl.record.loggers import CSVLogger
 
-from recipes.factories import make_actor_for as build_actor
-from recipes.factories import make_critic_for as build_critic
-from recipes.factories import make_env
+from recipes.builders.factories import make_actor_for as build_actor
+from recipes.builders.factories import make_critic_for as build_critic
+from recipes.builders.factories import make_env
 from tests.test_collection import expected_tau
 from torchrl_ue import ThresholdScheduler, UncertaintyGate
 

@@ -16,8 +16,8 @@ from torchrl.envs import (
 )
 from torchrl.envs.utils import check_env_specs
 
-from recipes.factories import make_env
-from recipes.vector_env import SyncGymEnv
+from recipes.builders.factories import make_env
+from recipes.builders.vector_env import SyncGymEnv
 
 SPECS = ("full_observation_spec", "full_action_spec", "full_reward_spec", "full_done_spec")
 

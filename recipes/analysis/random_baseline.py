@@ -18,7 +18,7 @@ import pandas as pd
 import torch
 from torchrl.envs.utils import RandomPolicy
 
-from recipes.factories import evaluate, make_env
+from recipes.builders.factories import evaluate, make_env
 
 
 def random_returns(env_name: str, episodes: int, max_steps: int, seed: int) -> torch.Tensor:

@@ -23,7 +23,7 @@ from torchrl.record.loggers import Logger, get_logger
 from torchrl.record.loggers.csv import CSVLogger
 from tqdm import tqdm
 
-from recipes.factories import evaluate_episodes, make_env
+from recipes.builders.factories import evaluate_episodes, make_env
 
 GL_BACKENDS = ("egl", "osmesa", "glfw")
 VIDEO_PACKAGES = ("imageio", "imageio_ffmpeg")

@@ -1,13 +1,13 @@
 """A finished (or checkpointed) run as a policy: its actor, its env, its test settings.
 
-    from recipes.trained import load_run
+    from recipes.evaluation.trained import load_run
     run = load_run("outputs/Hopper-v5/u0.96_seed0_...")     # the recipe's or the trainer app's
     env = run.make_env(num_envs=4, seed=run.test_seed)      # built as the run built its own
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         rollout = env.rollout(run.horizon, run.actor)
 
 The run's own config decides the architecture: :func:`load_run` rebuilds the actor with the
-run's builders (``recipes.factories``) and loads the trained weights (observation
+run's builders (``recipes.builders.factories``) and loads the trained weights (observation
 normalisation included: it sits inside the actor) from the checkpoint, through the gate's
 ``state_dict`` the run saved. Two run layouts are read:
 
@@ -27,10 +27,10 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 from torchrl.modules import ProbabilisticActor
 
-from recipes.evaluation import first_test_seed
-from recipes.factories import make_env, make_models
-from recipes.run_io import CheckpointError, load_checkpoint, read_checkpoint
-from recipes.vector_env import SyncGymEnv
+from recipes.builders.factories import make_env, make_models
+from recipes.builders.vector_env import SyncGymEnv
+from recipes.evaluation.episodes import first_test_seed
+from recipes.runs.files import CheckpointError, load_checkpoint, read_checkpoint
 from torchrl_ue import UncertaintyGate
 
 RECIPE_CHECKPOINT, RECIPE_CONFIG = "checkpoint.pt", "config.yaml"
@@ -88,7 +88,7 @@ class TrainedRun:
     ) -> SyncGymEnv:
         """The run's env (``num_envs`` side by side, episodes cut at ``horizon``, the run's test
         horizon by default), built as the run built its own; ``render`` goes to
-        :func:`recipes.factories.make_env` (``render_mode``, ``render_size``)."""
+        :func:`recipes.builders.factories.make_env` (``render_mode``, ``render_size``)."""
         steps = self.horizon if horizon is None else int(horizon)
         return make_env(self.env_name, num_envs, steps, seed=seed, **render)
 
@@ -233,7 +233,7 @@ def _load_trainer_run(run_dir: Path) -> TrainedRun:
         horizon=horizon,
         episodes=episodes,
         test_seed=first_test_seed(seed),
-        test_blocks=1,  # recipes/trainer_hooks.TestEpisodes steps all episodes side by side
+        test_blocks=1,  # recipes/evaluation/trainer_hooks.TestEpisodes steps all episodes side by side
         model_config=model_cfg,
         config=OmegaConf.to_container(cfg, resolve=False),
     )

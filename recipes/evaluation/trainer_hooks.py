@@ -18,8 +18,8 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.trainers import TrainerHookBase
 
-from recipes.evaluation import first_test_seed, run_block
-from recipes.run_io import CSVTable
+from recipes.evaluation.episodes import first_test_seed, run_block
+from recipes.runs.files import CSVTable
 
 
 class EpisodeReturns(TrainerHookBase):

@@ -1,11 +1,11 @@
 """Validation of recipes/mappo_ue.py's config: the first value it cannot run with, as one
-:class:`~recipes.config_checks.ConfigError` line, before anything is built or written."""
+:class:`~recipes.checks.ppo_ue_config.ConfigError` line, before anything is built or written."""
 
 from __future__ import annotations
 
 from omegaconf import DictConfig
 
-from recipes.config_checks import (
+from recipes.checks.ppo_ue_config import (
     ConfigError,
     _boolean,
     _check,

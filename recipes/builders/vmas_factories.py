@@ -13,7 +13,7 @@ from torchrl.envs.libs.vmas import VmasEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import MultiAgentMLP, ProbabilisticActor, TanhNormal, ValueOperator
 
-from recipes.run_io import rng_state, set_rng_state
+from recipes.runs.files import rng_state, set_rng_state
 
 EPISODE_REWARD = ("agents", "episode_reward")
 NEXT_EPISODE_REWARD = ("next", *EPISODE_REWARD)

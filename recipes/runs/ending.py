@@ -12,15 +12,15 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
-from recipes.config_checks import ConfigError
-from recipes.run_io import (
+from recipes.checks.ppo_ue_config import ConfigError
+from recipes.runs.files import (
     STRUCTURAL_KEYS,
     CheckpointError,
     check_compatible,
     finished_by_tables,
     load_checkpoint,
 )
-from recipes.run_lock import LOCK_FILE, RunLock, RunLocked
+from recipes.runs.lock import LOCK_FILE, RunLock, RunLocked
 
 FAILED = "FAILED"
 

@@ -1,6 +1,6 @@
 """Validation of ``recipes/ppo_ue_trainer.py``'s config before anything is built.
 
-The same one-line errors as the recipe's (:class:`recipes.config_checks.ConfigError`: the key,
+The same one-line errors as the recipe's (:class:`recipes.checks.ppo_ue_config.ConfigError`: the key,
 the value and what is allowed), for the keys of ``configs/ppo_ue_trainer.yaml``; the collector
 class is checked here too, so an asynchronous one is refused before TorchRL starts a worker.
 """
@@ -11,7 +11,7 @@ from hydra.utils import get_class
 from omegaconf import DictConfig, OmegaConf
 from torchrl.collectors import BaseCollector, MultiCollector
 
-from recipes.config_checks import (
+from recipes.checks.ppo_ue_config import (
     ConfigError,
     _check,
     _is_int,

@@ -17,9 +17,9 @@ from typing import Any
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, ListConfig
 
-from recipes.factories import ACTIVATIONS, LOSSES, resolve_device
-from recipes.vector_env import non_box_spaces
-from recipes.video import LOGGER_VIDEO_PACKAGES, missing_video_packages
+from recipes.builders.factories import ACTIVATIONS, LOSSES, resolve_device
+from recipes.builders.vector_env import non_box_spaces
+from recipes.evaluation.video import LOGGER_VIDEO_PACKAGES, missing_video_packages
 
 COMPILE_KEYS = ("step", "advantage", "policy", "loss")  # the compile.* switches
 COMPILE_MODES = ("default", "reduce-overhead", "max-autotune", "max-autotune-no-cudagraphs")

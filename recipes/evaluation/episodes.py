@@ -19,7 +19,7 @@ from concurrent.futures import Future, ProcessPoolExecutor
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from recipes.factories import evaluate_episodes, make_env, make_models
+from recipes.builders.factories import evaluate_episodes, make_env, make_models
 
 _WORKER_ACTOR = None  # the worker process's copy of the actor, built by its warm-up
 # the test episodes' seeds lie this far from the training seed, so that no test episode starts
@@ -43,7 +43,7 @@ def run_block(
     env_name: str, actor, start: int, stop: int, horizon: int, seed: int, *, on_step=None
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """``(returns, lengths)`` of test episodes ``[start, stop)`` side by side, sub-env ``i``
-    seeded ``seed + start + i`` (``on_step``: as for :func:`recipes.factories.evaluate_episodes`)."""
+    seeded ``seed + start + i`` (``on_step``: as for :func:`recipes.builders.factories.evaluate_episodes`)."""
     env = make_env(env_name, stop - start, horizon, seed=seed + start)
     try:
         return evaluate_episodes(env, actor, horizon, on_step=on_step)

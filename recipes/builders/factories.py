@@ -21,8 +21,8 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import A2CLoss, ClipPPOLoss, KLPENPPOLoss, ReinforceLoss
 
-from recipes.normalization import RunningObsNorm
-from recipes.vector_env import DropInfo, SyncGymEnv
+from recipes.builders.normalization import RunningObsNorm
+from recipes.builders.vector_env import DropInfo, SyncGymEnv
 from torchrl_ue import AnnealedNormalScale
 
 LOSSES = ("clip_ppo", "klpen_ppo", "a2c", "reinforce")

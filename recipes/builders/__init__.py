@@ -1,0 +1,1 @@
+"""Builders of a run: environments (gymnasium vector envs, VMAS), models, collector, loss, update."""
