@@ -67,7 +67,7 @@ eval:
   workers: ${collector.workers}   # processes for the test episodes (same returns for any number)
   video: false               # a clip of test episode 0 at each evaluation, through the logger
                              # (csv: logs/<project>/videos/*.mp4; needs pip install -e ".[video]")
-  video_steps: 500           # the clip's length in steps (rendering costs ~0.1 s a frame on a CPU)
+  video_steps: 500           # the clip's length in steps (rendering is slow on a CPU: docs/performance.md)
   video_size: 480            # frame width and height in pixels
 
 checkpoint:

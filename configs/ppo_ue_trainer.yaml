@@ -5,6 +5,9 @@
 defaults:
   - trainer: ppo_ue
   - _self_
+  - override hydra/job_logging: stdout   # no log file: a refused start leaves no trace
+
+resume: false               # true: continue hydra.run.dir from its trainer.pt; auto: if it has one
 
 env:
   name: Walker2d-v5
@@ -108,5 +111,6 @@ trainer:
 hydra:
   run:
     dir: outputs/trainer/${env.name}/u${trainer.uncertainty}_seed${trainer.seed}_${now:%Y-%m-%d_%H-%M-%S}
+  output_subdir: null   # the app saves the resolved config.yaml itself, once a start is accepted
   job:
     chdir: false

@@ -5,8 +5,10 @@
     python recipes/evaluate.py RUN_DIR --video hopper.mp4      # + the first test episode as an MP4
     python recipes/evaluate.py RUN_DIR --export policy.pt2 --no-eval   # torch.export program only
 
-RUN_DIR is a run of ``recipes/ppo_ue.py`` (``checkpoint.pt``) or of
-``recipes/ppo_ue_trainer.py`` (``trainer.pt``). Without options the episodes, horizon and seeds
+RUN_DIR is a run of ``recipes/ppo_ue.py`` or ``recipes/mappo_ue.py`` (``checkpoint.pt``) or of
+``recipes/ppo_ue_trainer.py`` (``trainer.pt``); a VMAS run is evaluated and exported (its
+program takes ``[N, agents, obs]``), not recorded (VMAS renders through pyglet, which needs a
+display). Without options the episodes, horizon and seeds
 are the run's own test episodes, so the mean printed is that of the run's final evaluation
 (``RUN_DIR/test.csv``'s last row at the run's horizon). Each evaluation writes one row per
 episode to ``RUN_DIR/eval/<name>.csv`` and its summary, with the command that made it, to
@@ -30,7 +32,7 @@ import torch
 from scipy import stats
 from tqdm import tqdm
 
-from recipes.evaluation.episodes import episode_blocks, run_block
+from recipes.evaluation.episodes import episode_blocks
 from recipes.evaluation.export import as_tensordict_policy, deterministic_policy, export_policy
 from recipes.evaluation.trained import RunLoadError, TrainedRun, load_run
 from recipes.evaluation.video import (
@@ -53,14 +55,23 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(f"error: {message} (see --help)")
 
 
-def _positive(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a positive integer")
-    return value
+def _integer(minimum: int, what: str):
+    """An argparse type: an integer of at least ``minimum`` (else ``what`` it must be)."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"{text!r} is not {what}")
+        return value
+
+    return parse
+
+
+_positive = _integer(1, "a positive integer")
+_seed = _integer(0, "a seed (gymnasium and NumPy take integers >= 0)")
 
 
 def _suffixed(suffix: str):
@@ -77,7 +88,9 @@ def parser() -> argparse.ArgumentParser:
         prog="recipes/evaluate.py",
         description="Deterministic test episodes, an MP4 and a torch.export program of a run.",
     )
-    p.add_argument("run_dir", type=Path, help="a run directory of ppo_ue.py or ppo_ue_trainer.py")
+    p.add_argument(
+        "run_dir", type=Path, help="a run directory of ppo_ue.py, mappo_ue.py or ppo_ue_trainer.py"
+    )
     p.add_argument(
         "--episodes", type=_positive, metavar="N", help="test episodes (default: the run's)"
     )
@@ -85,7 +98,10 @@ def parser() -> argparse.ArgumentParser:
         "--horizon", type=_positive, metavar="H", help="steps per episode (default: the run's)"
     )
     p.add_argument(
-        "--seed", type=int, metavar="S", help="episode i is seeded SEED + i (default: the run's)"
+        "--seed",
+        type=_seed,
+        metavar="S",
+        help="episode i is seeded SEED + i (default: the run's)",
     )
     p.add_argument(
         "--video",
@@ -142,9 +158,7 @@ def run_episodes(
                     bar.update(1)
                     bar.set_postfix(finished=f"{before + size - int(active.sum())}/{episodes}")
 
-            results.append(
-                run_block(run.env_name, policy, start, stop, horizon, seed, on_step=progress)
-            )
+            results.append(run.run_block(policy, start, stop, horizon, seed, on_step=progress))
             finished += stop - start
             bar.update(horizon - steps)  # a block whose episodes all ended before the horizon
     finally:
@@ -194,10 +208,11 @@ def check_export(run: TrainedRun, program: Path, episodes: int, horizon: int, se
     cost reads the unclamped action, so the plain actor's returns differ where it leaves the
     bounds): the program's return of each episode, and one line with both means and the
     largest gap of one episode's return."""
-    act_dim = _act_dim(run)
+    keys = (run.observation_key, run.actor.dist_sample_keys[0])
+    eager = deterministic_policy(run.actor, _act_dim(run), run.observation_key)
     policies = {
-        "exported program": as_tensordict_policy(torch.export.load(program).module()),
-        "clamped actor": as_tensordict_policy(deterministic_policy(run.actor, act_dim)),
+        "exported program": as_tensordict_policy(torch.export.load(program).module(), *keys),
+        "clamped actor": as_tensordict_policy(eager, *keys),
     }
     returns = {
         name: run_episodes(run, episodes, horizon, seed, policy, name)[0]
@@ -218,6 +233,11 @@ def main(argv: list[str] | None = None) -> int:
         args = parser().parse_args(argv)
         run = load_run(args.run_dir)
         if args.video is not None:  # before anything is written
+            if run.family != "gym":
+                raise UsageError(
+                    f"error: --video records gymnasium (MuJoCo) runs; {run.env_name} is a VMAS "
+                    "scenario, which renders through pyglet and needs a display"
+                )
             require_mp4_writer()
             check_rendering(run.env_name)
     except (UsageError, RunLoadError, VideoUnavailable) as err:
@@ -232,8 +252,12 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{run.env_name}, {run.app} run {run.run_dir}: policy of {run.frames:,} frames")
 
     if args.export is not None:
-        path = export_policy(run.actor, _obs_dim(run), _act_dim(run), args.export)
-        written.append(f"torch.export program: {path} (torch.export.load(path).module())")
+        shape = _observation_shape(run)
+        path = export_policy(run.actor, shape, _act_dim(run), args.export, run.observation_key)
+        dims = " x ".join(["N", *map(str, shape)])
+        written.append(
+            f"torch.export program: {path} (torch.export.load(path).module(): [{dims}] -> actions)"
+        )
 
     if not args.no_eval:
         returns, lengths = run_episodes(run, episodes, horizon, seed)
@@ -270,10 +294,11 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _obs_dim(run: TrainedRun) -> int:
+def _observation_shape(run: TrainedRun) -> tuple[int, ...]:
+    """One observation's shape: ``(obs_dim,)``, or ``(agents, obs_dim)`` for a VMAS run."""
     env = run.make_env(1, 2)
     try:
-        return int(env.observation_spec["observation"].shape[-1])
+        return tuple(int(d) for d in env.observation_spec[run.observation_key].shape[1:])
     finally:
         env.close()
 

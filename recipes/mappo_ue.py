@@ -34,14 +34,14 @@ from torchrl.objectives import ClipPPOLoss, ValueEstimators
 from tqdm import tqdm
 
 from recipes.builders.agent_dones import AgentDones
-from recipes.builders.vmas_factories import TestEpisodes, episode_returns, make_env, make_models
+from recipes.builders.vmas_factories import episode_returns, make_env, make_models
 from recipes.checks.mappo_ue_config import validate_mappo
-from recipes.checks.ppo_ue_config import ConfigError
-from recipes.evaluation.episodes import first_test_seed
-from recipes.runs.ending import FAILED, fail, hold, resume_state, sweep_job
+from recipes.evaluation.seeds import first_test_seed
+from recipes.evaluation.vmas_episodes import TestEpisodes
+from recipes.runs import lifecycle
+from recipes.runs.ending import fail, next_commands, sweep_job
 from recipes.runs.files import (
     CSVTable,
-    provenance,
     rng_state,
     save_checkpoint,
     set_rng_state,
@@ -66,22 +66,32 @@ def main(cfg: DictConfig) -> None:
         train(cfg, run_dir)
 
 
+# the keys a resume may change: they do not change what the run learns
+FREE_KEYS = ("threads", "checkpoint.interval", "collector.total_frames")
+GROUPS: dict[str, str] = {}  # the config has no groups of its own
+
+
 def train(cfg: DictConfig, run_dir: Path) -> None:
     silence_known_noise()
-    try:
-        validate_mappo(cfg)
-    except ConfigError as err:
-        fail(err, run_dir)
-    with hold(run_dir):  # before anything in the run dir is read
-        _train(cfg, run_dir)
+    with lifecycle.start(
+        cfg,
+        run_dir,
+        validate=validate_mappo,
+        checkpoint=CHECKPOINT,
+        horizons=lambda c: [c.eval.max_steps],
+        structural=STRUCTURAL_KEYS,
+        free=FREE_KEYS,
+        groups=GROUPS,
+        overrides=HydraConfig.get().overrides.task,
+        config_dir=CONFIGS,
+    ) as begun:
+        _train(begun)
 
 
-def _train(cfg: DictConfig, run_dir: Path) -> None:
-    state = resume_state(cfg, run_dir, CHECKPOINT, [cfg.eval.max_steps], STRUCTURAL_KEYS)
-    (run_dir / FAILED).unlink(missing_ok=True)
+def _train(begun: lifecycle.RunStart) -> None:
+    cfg, run_dir, state = begun.cfg, begun.run_dir, begun.state
     torch.set_num_threads(int(cfg.threads))
     torch.manual_seed(cfg.seed)
-    OmegaConf.save(cfg, run_dir / "config.yaml", resolve=True)
     batch_size = int(cfg.collector.frames_per_batch)
     frames, iteration, wall_before = 0, 0, 0.0
     if state is not None:
@@ -121,14 +131,8 @@ def _train(cfg: DictConfig, run_dir: Path) -> None:
     )
 
     # ---- resume -------------------------------------------------------------------------
-    metrics, tests = CSVTable(run_dir / "metrics.csv"), CSVTable(run_dir / "test.csv")
-    starts = CSVTable(run_dir / "provenance.csv")
     next_eval, next_ckpt = cfg.eval.interval, cfg.checkpoint.interval
-    if state is None:
-        metrics.clear()
-        tests.clear()
-        starts.clear()
-    else:
+    if state is not None:
         try:
             (gate or actor).load_state_dict(state["policy"])
             critic.load_state_dict(state["critic"])
@@ -136,11 +140,10 @@ def _train(cfg: DictConfig, run_dir: Path) -> None:
             if scheduler is not None:
                 scheduler.load_state_dict(state["scheduler"])
         except (KeyError, RuntimeError, ValueError) as err:
-            fail(f"error: cannot resume from {run_dir / CHECKPOINT}: {err}", run_dir)
+            begun.refuse(f"error: cannot resume from {run_dir / CHECKPOINT}: {err}")
         next_eval, next_ckpt = state["next_eval"], state["next_ckpt"]
-        metrics.truncate("iteration", iteration)
-        tests.truncate("frames", frames)
-    starts.write(provenance(frames))
+    metrics, tests = CSVTable(run_dir / "metrics.csv"), CSVTable(run_dir / "test.csv")
+    begun.accept([metrics, tests], {metrics: "iteration", tests: "frames"})
 
     # the collector's postproc: the done flags to the agents, then the scheduler (PU_k,
     # tau_{k+1} ranked from the batch's agent states, snapshot of theta_k); either order works
@@ -283,8 +286,7 @@ def _train(cfg: DictConfig, run_dir: Path) -> None:
     finally:
         bar.close()
         collector.shutdown()
-    print(f"run finished: {run_dir} (metrics.csv, test.csv, checkpoint.pt)")
-    print(f"  plot: python recipes/analysis/plot_run.py {run_dir}")
+    print(next_commands(run_dir, video=False))  # VMAS renders through pyglet: a display
 
 
 if __name__ == "__main__":

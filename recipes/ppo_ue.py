@@ -46,14 +46,10 @@ from recipes.builders.factories import (
     scale_schedule,
 )
 from recipes.builders.update import make_optimizer, make_update, set_lr
-from recipes.checks.ppo_ue_config import (
-    ConfigError,
-    config_store_clashes,
-    renamed_group_override,
-    validate,
-)
-from recipes.evaluation.episodes import Evaluator, first_test_seed
-from recipes.evaluation.trained import next_commands
+from recipes.checks.ppo_ue_config import validate
+from recipes.checks.toolkit import ConfigError, config_store_clashes, renamed_group_override
+from recipes.evaluation.episodes import Evaluator
+from recipes.evaluation.seeds import first_test_seed
 from recipes.evaluation.video import (
     VideoUnavailable,
     check_rendering,
@@ -61,10 +57,11 @@ from recipes.evaluation.video import (
     make_logger,
     record_episodes,
 )
-from recipes.runs.ending import FAILED, fail, hold, resume_state, sweep_job
+from recipes.runs import lifecycle
+from recipes.runs.ending import fail, next_commands, sweep_job
 from recipes.runs.files import (
+    STRUCTURAL_KEYS,
     CSVTable,
-    provenance,
     rng_state,
     save_checkpoint,
     set_rng_state,
@@ -116,24 +113,38 @@ def run(cfg: DictConfig) -> None:
     sweep_job(train, cfg, run_dir)
 
 
+# the keys a resume may change: they do not change what the run learns (docs/README,
+# "Reliability"); collector.total_frames extends (or shortens) the run's frame budget
+FREE_KEYS = ("threads", "logger", "eval.workers", "eval.video", "eval.video_steps",
+             "eval.video_size", "checkpoint.interval", "collector.total_frames")  # fmt: skip
+# the recipe's config groups and the package each fills (experiment: the whole config)
+GROUPS = {"env": "env", "objective": "loss", "log": "logger", "experiment": ""}
+
+
 def train(cfg: DictConfig, run_dir: Path) -> None:
     silence_known_noise()  # in every process that trains, sweep workers included
-    try:
-        validate(cfg)
-    except ConfigError as err:
-        fail(err, run_dir)
-    with hold(run_dir):  # before anything in the run dir is read
-        _train(cfg, run_dir)
+    with lifecycle.start(
+        cfg,
+        run_dir,
+        validate=validate,
+        checkpoint=CHECKPOINT,
+        horizons=lambda c: [c.eval.max_steps, *c.eval.final_horizons],
+        structural=STRUCTURAL_KEYS,
+        free=FREE_KEYS,
+        groups=GROUPS,
+        overrides=HydraConfig.get().overrides.task,
+        config_dir=CONFIGS,
+    ) as begun:
+        _train(begun)
 
 
-def _train(cfg: DictConfig, run_dir: Path) -> None:
-    state = resume_state(cfg, run_dir, CHECKPOINT, [cfg.eval.max_steps, *cfg.eval.final_horizons])
+def _train(begun: lifecycle.RunStart) -> None:
+    cfg, run_dir, state = begun.cfg, begun.run_dir, begun.state
     if cfg.eval.video:  # a machine that cannot render stops now, not at the first evaluation
         try:
             check_rendering(cfg.env.name)
         except VideoUnavailable as err:
-            fail(ConfigError("eval.video", True, str(err)), run_dir)
-    (run_dir / FAILED).unlink(missing_ok=True)  # a relaunched run starts with a clean slate
+            begun.refuse(ConfigError("eval.video", True, str(err)))
     if cfg.collector.workers > 1 and multiprocessing.get_start_method() == "forkserver":
         # the server imports the envs and TorchRL while this process builds the models, not
         # after (a run with one worker never starts it)
@@ -141,7 +152,6 @@ def _train(cfg: DictConfig, run_dir: Path) -> None:
     device = resolve_device(cfg.device)
     torch.set_num_threads(cfg.threads.train)
     torch.manual_seed(cfg.seed)
-    OmegaConf.save(cfg, run_dir / "config.yaml", resolve=True)
 
     # ---- models, gate, loss -------------------------------------------------------------
     actor, critic, obs_norm = make_models(cfg, device=device)  # obs_norm: shared, in both
@@ -184,13 +194,7 @@ def _train(cfg: DictConfig, run_dir: Path) -> None:
     # ---- resume -------------------------------------------------------------------------
     frames, iteration, wall_before = 0, 0, 0.0
     next_eval, next_ckpt = cfg.eval.interval, cfg.checkpoint.interval
-    metrics, tests = CSVTable(run_dir / "metrics.csv"), CSVTable(run_dir / "test.csv")
-    starts = CSVTable(run_dir / "provenance.csv")  # one row per start: commit, machine, versions
-    if state is None:  # a fresh run: drop CSVs left by a run killed before its first checkpoint
-        metrics.clear()
-        tests.clear()
-        starts.clear()
-    else:
+    if state is not None:
         try:
             gate.load_state_dict(state["gate"])
             critic.load_state_dict(state["critic"])
@@ -198,13 +202,14 @@ def _train(cfg: DictConfig, run_dir: Path) -> None:
             scheduler.load_state_dict(state["scheduler"])
             optim.load_state_dict(state["optim"])
         except (KeyError, RuntimeError, ValueError) as err:
-            fail(f"error: cannot resume from {run_dir / CHECKPOINT}: {err}", run_dir)
+            begun.refuse(f"error: cannot resume from {run_dir / CHECKPOINT}: {err}")
         frames, iteration, wall_before = state["frames"], state["iteration"], state["wall_time"]
         next_eval, next_ckpt = state["next_eval"], state["next_ckpt"]
-        metrics.truncate("iteration", iteration)
-        tests.truncate("frames", frames)
         set_rng_state(state["rng"])
-    starts.write(provenance(frames))
+    # the first write: FAILED gone, config.yaml, the CSVs cleared (a fresh run: rows of a run
+    # killed before its first checkpoint) or cut back to the checkpoint, a provenance row
+    metrics, tests = CSVTable(run_dir / "metrics.csv"), CSVTable(run_dir / "test.csv")
+    begun.accept([metrics, tests], {metrics: "iteration", tests: "frames"})
     logger = make_logger(cfg.logger.backend, run_dir, cfg.logger.project, video=cfg.eval.video)
 
     def guarded_schedule(batch):

@@ -1,11 +1,26 @@
-"""The tree's two halves: the training app never depends on the analysis tools."""
+"""The house: the apps at the top of recipes/, each role in one folder, imports one way."""
 
 import ast
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 RECIPES = ROOT / "recipes"
+APPS = {"ppo_ue.py", "mappo_ue.py", "ppo_ue_trainer.py", "evaluate.py"}
+# each role and the roles it may import from (the apps may import every role but analysis;
+# nothing imports an app)
+ROLES = {
+    "builders": set(),
+    "checks": {"builders"},
+    "runs": {"checks"},
+    "evaluation": {"builders", "checks", "runs"},
+    "analysis": {"builders", "checks", "runs", "evaluation"},
+    "apps": {"builders", "checks", "runs", "evaluation"},
+}
+# names that would shadow an installed library for a script run from recipes/
+LIBRARIES = {"mujoco", "vmas", "gym", "gymnasium", "torch", "torchrl", "tensordict", "hydra", "ray"}
 
 
 def imported_modules(path: Path) -> set[str]:
@@ -19,20 +34,60 @@ def imported_modules(path: Path) -> set[str]:
     return names
 
 
-def test_training_half_imports_nothing_from_the_analysis_half():
-    training = sorted(p for p in RECIPES.rglob("*.py") if "analysis" not in p.parts)
-    assert {p.name for p in training} >= {"ppo_ue.py", "mappo_ue.py", "evaluate.py"}
-    offenders = {
-        p.name: sorted(m for m in imported_modules(p) if m.startswith("recipes.analysis"))
-        for p in training
-    }
-    assert {name: mods for name, mods in offenders.items() if mods} == {}
+def role_of_module(name: str) -> str | None:
+    parts = name.split(".")
+    if parts[0] != "recipes" or len(parts) < 2:
+        return None
+    return parts[1] if parts[1] in ROLES else "apps"
 
 
-def test_the_analysis_half_holds_the_report_command_and_its_modules():
-    analysis = {p.name for p in (RECIPES / "analysis").glob("*.py")}
-    assert {"report.py", "stats.py", "study_report.py", "sensitivity_report.py"} <= analysis
-    assert not (RECIPES / "report.py").exists()
+def role_of_file(path: Path) -> str:
+    rel = path.relative_to(RECIPES).parts
+    return rel[0] if len(rel) > 1 else "apps"
+
+
+def test_the_apps_are_at_the_top_and_each_role_has_a_folder():
+    top = {p.name for p in RECIPES.glob("*.py")}
+    assert top == APPS | {"__init__.py"}
+    folders = {p.name for p in RECIPES.iterdir() if p.is_dir() and p.name != "__pycache__"}
+    assert folders == set(ROLES) - {"apps"}
+    assert all((RECIPES / f / "__init__.py").is_file() for f in folders)
+    names = {p.stem for p in RECIPES.rglob("*.py")} | folders
+    assert not names & LIBRARIES
+
+
+def test_imports_go_one_way_between_the_roles():
+    wrong = []
+    for path in sorted(RECIPES.rglob("*.py")):
+        mine = role_of_file(path)
+        for module in imported_modules(path):
+            theirs = role_of_module(module)
+            if theirs is not None and theirs != mine and theirs not in ROLES[mine]:
+                wrong.append(f"{path.relative_to(ROOT)} imports {module}")
+    assert wrong == []
+
+
+def test_no_private_name_is_imported_across_modules():
+    private = []
+    for path in sorted(RECIPES.rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("recipes"):
+                private += [f"{path.name}: {node.module}.{a.name}" for a in node.names
+                            if a.name.startswith("_")]  # fmt: skip
+    assert private == []
+
+
+def test_the_multi_agent_app_does_not_load_gymnasium():
+    code = "import sys, recipes.mappo_ue; print('gymnasium' in sys.modules)"
+    proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stdout.strip() == "False"
+
+
+def test_the_readme_layout_table_names_each_folder():
+    readme = (ROOT / "README.md").read_text()
+    for folder in set(ROLES) - {"apps"}:
+        assert f"`recipes/{folder}/`" in readme, folder
 
 
 def test_every_test_named_in_the_composition_map_exists():

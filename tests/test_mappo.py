@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import importlib.util
+import json
 import math
+import re
+import shlex
 import subprocess
 from pathlib import Path
 
@@ -94,12 +97,13 @@ def test_ippo_with_per_agent_parameters_trains_and_at_u1_is_plain_ippo(tmp_path)
     # per-agent parameters: the MultiAgentMLP keeps one set per agent (3 agents)
     weights = [v for k, v in state["policy"].items() if k.endswith("weight") and v.dim() == 3]
     assert weights and all(w.shape[0] == 3 for w in weights)
-    # U = 1 through the gate and the scheduler is IPPO without them, bit for bit
-    gated = trained(tmp_path / "u1", *ippo, "ue.uncertainty=1.0")
-    plain = trained(tmp_path / "plain", *ippo, "ue.gate=false")
+    # U = 1 through the gate and the scheduler is IPPO without them, bit for bit (2 batches:
+    # at U = 1 every batch is gated by tau = 0, the second as the first)
+    short = (*ippo, "collector.total_frames=1200", "eval.interval=600")
+    gated = trained(tmp_path / "u1", *short, "ue.uncertainty=1.0")
+    plain = trained(tmp_path / "plain", *short, "ue.gate=false")
     assert without_gate_columns(gated) == without_gate_columns(plain)
     assert read_csv(gated / "test.csv") == read_csv(plain / "test.csv")
-    assert without_gate_columns(gated) != without_gate_columns(run)
 
 
 def test_a_run_resumes_from_its_checkpoint_with_contiguous_iterations(mappo_run, tmp_path):
@@ -126,6 +130,22 @@ def test_a_run_resumes_from_its_checkpoint_with_contiguous_iterations(mappo_run,
     assert read_csv(run / "metrics.csv") == metrics
 
 
+def test_a_resume_keeps_the_runs_u_and_refuses_another_changing_nothing(tmp_path):
+    from tests.test_lifecycle import digest
+
+    run = trained(tmp_path / "run", "ue.uncertainty=0.99", "collector.total_frames=1200")
+    before = digest(run)
+    done = mappo_here(run, "resume=true", "ue.uncertainty=0.9")
+    assert done.returncode == 2
+    (line,) = done.stderr.strip().splitlines()
+    assert line.startswith("config error: ue.uncertainty=0.9 is invalid: 0.99, as the run in")
+    assert digest(run) == before
+    done = mappo_here(run, "resume=true")  # TINY's 1,800 frames: the budget may grow
+    assert done.returncode == 0, done.stderr[-3000:]
+    metrics = read_csv(run / "metrics.csv")
+    assert [r["uncertainty"] for r in metrics] == ["0.99"] * 3
+
+
 @pytest.mark.parametrize(
     ("override", "message"),
     [
@@ -144,11 +164,35 @@ def test_a_bad_value_is_one_line_exit_2_and_nothing_written(tmp_path, override, 
     assert not run.exists()
 
 
-def test_the_run_ends_with_where_it_is(tmp_path):
+def test_the_run_ends_with_the_shared_lines_and_each_command_works(tmp_path, capsys):
+    """The end lines every app prints; each command in them runs on the run: the evaluation
+    repeats the run's final one, the export is the multi-agent actor, the plot is written."""
+    from recipes import evaluate
+    from recipes.analysis import plot_run
+
     run = tmp_path / "run"
     done = mappo_here(run, "collector.total_frames=600", "eval.interval=600")
     assert done.returncode == 0, done.stderr[-3000:]
-    assert done.stdout.strip().splitlines()[-2] == (
-        f"run finished: {run} (metrics.csv, test.csv, checkpoint.pt)"
-    )
-    assert [int(r["frames"]) for r in read_csv(run / "test.csv")] == [600]
+    lines = done.stdout.strip().splitlines()
+    first = lines.index(f"run finished: {run} (metrics.csv, test.csv, checkpoint.pt)")
+    commands = [line.split(":", 1)[1].strip() for line in lines[first + 1 :]]
+    scripts = [shlex.split(c)[1] for c in commands]
+    assert scripts == ["recipes/evaluate.py", "recipes/evaluate.py", "recipes/analysis/plot_run.py"]
+    for command, script in zip(commands, scripts):
+        argv = shlex.split(re.sub(r"\[[^]]*\]", "", command))[2:]
+        if script == "recipes/evaluate.py":
+            assert evaluate.main(argv) == 0, command
+        else:
+            plot_run.main(argv)
+    (final,) = read_csv(run / "test.csv")
+    (summary,) = [json.loads(p.read_text()) for p in (run / "eval").glob("*.json")]
+    assert f"{summary['test_return_mean']:.6g}" == final["test_return_mean"]
+    assert (run / "learning_curve.png").stat().st_size > 0
+    program = torch.export.load(run / "policy.pt2").module()
+    actions = program(torch.zeros(5, 3, 18))  # [N, agents, obs] -> [N, agents, act]
+    assert actions.shape == (5, 3, 2) and actions.abs().max() <= 1
+    capsys.readouterr()
+    assert evaluate.main([str(run), "--video", str(run / "v.mp4")]) == 2  # not recorded
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert "is a VMAS scenario, which renders through pyglet" in line
+    assert not (run / "v.mp4").exists()

@@ -89,7 +89,7 @@ def test_ray_backend_runs_ppo_ue_exactly_when_synchronous_and_never_yields_a_sta
         # TorchRL's RayCollector itself, built directly, synchronous
         gate = pendulum_gate()
         sched = ThresholdScheduler(gate, uncertainty=float(U))
-        collector = RayCollector(two, gate, sync=True, postproc=sched, **kwargs)
+        collector = RayCollector([make_pendulum_env], gate, sync=True, postproc=sched, **kwargs)
         collector.update_policy_weights_()
         collect_and_check(collector, gate, sched)
         # asynchronous (Ray's default): the postproc runs on the driver, uncopied; a batch

@@ -85,7 +85,7 @@ def check_hydra_app(script: str, args: list[str]) -> None:
         del cfg["hydra"]
     import torch
 
-    from recipes.checks.ppo_ue_config import ConfigError
+    from recipes.checks.toolkit import ConfigError
 
     if "device=cuda" in overrides and not torch.cuda.is_available():
         with pytest.raises(ConfigError, match="device='cuda' is invalid: a CUDA device"):

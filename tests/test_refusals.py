@@ -20,7 +20,7 @@ from torchrl.collectors import Collector, MultiAsyncCollector
 from torchrl.objectives import ClipPPOLoss
 
 from recipes.builders.factories import make_actor_for, make_critic_for, make_env
-from recipes.checks.ppo_ue_config import ConfigError
+from recipes.checks.toolkit import ConfigError
 from tests.recipe_helpers import ROOT
 
 TIME_LIMIT = 30  # seconds from start to exit, workers included

@@ -48,8 +48,9 @@ def test_sigkill_at_random_moments_then_resume(tmp_path):
     interrupted = 0
     for trial in range(2):
         run_dir = tmp_path / f"trial{trial}"
+        own = (*LONG, "ue.uncertainty=0.99", "optim.lr=0.001")  # not repeated on resume
         proc = subprocess.Popen(
-            recipe_command(run_dir, *LONG),
+            recipe_command(run_dir, *own),
             cwd=ROOT,
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
@@ -61,9 +62,10 @@ def test_sigkill_at_random_moments_then_resume(tmp_path):
         resumable = (run_dir / "checkpoint.pt").exists()
         if resumable:
             torch.load(run_dir / "checkpoint.pt", weights_only=False)  # never torn
-        run_recipe_here(run_dir, *LONG, *(["resume=true"] if resumable else []))
+        run_recipe_here(run_dir, *((*LONG, "resume=true") if resumable else own))
         metrics = read_csv(run_dir / "metrics.csv")
         assert [int(r["iteration"]) for r in metrics] == list(range(1, 17)), trial
+        assert {(r["uncertainty"], r["lr"]) for r in metrics} == {("0.99", "0.001")}
         assert [int(r["frames"]) for r in metrics] == [256 * i for i in range(1, 17)]
         assert [int(r["frames"]) for r in read_csv(run_dir / "test.csv")] == [
             1024,
@@ -225,8 +227,9 @@ def test_fresh_run_discards_tables_of_a_run_killed_before_its_first_checkpoint(t
 
 def test_torn_csv_row_is_dropped_on_resume(tmp_path):
     run_recipe_here(
-        tmp_path, "collector.total_frames=512", "eval.interval=512", "checkpoint.interval=512"
-    )
+        tmp_path, "collector.total_frames=512", "eval.interval=512", "checkpoint.interval=512",
+        "policy.annealing_frames=1024",
+    )  # fmt: skip
     with (tmp_path / "metrics.csv").open("a") as f:
         f.write("3,768,0.5")  # a crash mid-write
     run_recipe_here(

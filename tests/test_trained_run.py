@@ -342,6 +342,10 @@ def test_a_run_that_cannot_be_loaded_is_refused_in_one_line(
         (["--episodes", "0"], "--episodes: '0' is not a positive integer"),
         (["--video", "clip.gif"], "does not end in .mp4"),
         (["--export", "policy.onnx"], "does not end in .pt2"),
+        (
+            ["--seed", "-1", "--export", "p.pt2"],
+            "--seed: '-1' is not a seed (gymnasium and NumPy take integers >= 0)",
+        ),
     ],
 )
 def test_bad_options_are_refused_in_one_line(recipe_run, capsys, argv, message):

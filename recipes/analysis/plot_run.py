@@ -22,8 +22,9 @@ def plot_run(run_dir: Path, out: Path | None = None) -> Path:
     tests = pd.read_csv(run_dir / "test.csv") if (run_dir / "test.csv").exists() else None
     out = out or run_dir / "learning_curve.png"
     horizon = "from config"
-    if (run_dir / "config.yaml").exists():
-        horizon = str(OmegaConf.load(run_dir / "config.yaml").env.max_episode_steps)
+    if (run_dir / "config.yaml").exists():  # a gymnasium run's training horizon, VMAS's episode
+        env = OmegaConf.load(run_dir / "config.yaml").get("env", {})
+        horizon = str(env.get("max_episode_steps", env.get("max_steps", horizon)))
     fig, (ax, ax_pu) = plt.subplots(
         2, 1, figsize=(7, 5.5), sharex=True, gridspec_kw={"height_ratios": [3, 1]}
     )
@@ -48,6 +49,7 @@ def plot_run(run_dir: Path, out: Path | None = None) -> Path:
     ax.set_ylabel("episode return")
     ax.legend(loc="upper left")
     ax.grid(alpha=0.3)
+    # PU of a run without the gate (mappo_ue.py ue.gate=false) is nan: the curve stays empty
     ax_pu.plot(metrics.frames, metrics.posterior_uncertainty, color="C2", lw=1, label="PU")
     ax_pu.plot(metrics.frames, metrics.uncertainty, color="k", lw=1, ls="--", label="U")
     ax_pu.set_ylabel("uncertainty")
@@ -68,8 +70,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args(argv)
     if not (args.run_dir / "metrics.csv").exists():
-        sys.exit(f"error: {args.run_dir} has no metrics.csv")
-    print(plot_run(args.run_dir, args.out))
+        print(f"error: {args.run_dir} has no metrics.csv", file=sys.stderr)
+        raise SystemExit(2)
+    print(f"learning curve: {plot_run(args.run_dir, args.out)}")
 
 
 if __name__ == "__main__":

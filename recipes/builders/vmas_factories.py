@@ -10,10 +10,7 @@ from tensordict.nn import TensorDictModule
 from tensordict.nn.distributions import NormalParamExtractor
 from torchrl.envs import RewardSum, TransformedEnv
 from torchrl.envs.libs.vmas import VmasEnv
-from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import MultiAgentMLP, ProbabilisticActor, TanhNormal, ValueOperator
-
-from recipes.runs.files import rng_state, set_rng_state
 
 EPISODE_REWARD = ("agents", "episode_reward")
 NEXT_EPISODE_REWARD = ("next", *EPISODE_REWARD)
@@ -85,27 +82,3 @@ def episode_returns(data) -> torch.Tensor:
     """Each finished episode's return, the mean over agents of their summed rewards."""
     done = data["next", "done"].squeeze(-1)
     return data[NEXT_EPISODE_REWARD][done].mean(dim=(-2, -1))
-
-
-class TestEpisodes:
-    """``episodes`` deterministic episodes of ``max_steps`` on VMAS envs seeded with
-    ``seed`` (the same episodes at every call); the global generators are left as they were."""
-
-    __test__ = False  # not a pytest class
-
-    def __init__(self, env_cfg: DictConfig, episodes: int, seed: int) -> None:
-        self.env_cfg, self.episodes, self.seed = env_cfg, int(episodes), int(seed)
-
-    def __call__(self, actor) -> torch.Tensor:
-        saved = rng_state()  # VMAS seeds torch's, numpy's and Python's global generators
-        env = make_env(self.env_cfg, self.episodes, self.seed)
-        try:
-            with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
-                rollout = env.rollout(int(self.env_cfg.max_steps), actor, break_when_any_done=False)
-        finally:
-            env.close()
-            set_rng_state(saved)
-        # each env's first episode: its return where it first ends (max_steps at the latest)
-        first_end = rollout["next", "done"].squeeze(-1).int().argmax(dim=1)
-        returns = rollout[NEXT_EPISODE_REWARD][torch.arange(self.episodes), first_end]
-        return returns.mean(dim=(-2, -1))

@@ -22,14 +22,6 @@ from omegaconf import DictConfig, OmegaConf
 from recipes.builders.factories import evaluate_episodes, make_env, make_models
 
 _WORKER_ACTOR = None  # the worker process's copy of the actor, built by its warm-up
-# the test episodes' seeds lie this far from the training seed, so that no test episode starts
-# where a training episode of the same run did
-TEST_SEED_OFFSET = 1_000_003
-
-
-def first_test_seed(seed: int) -> int:
-    """The first test seed of a run trained with ``seed``: sub-env ``i`` gets ``+ i``."""
-    return int(seed) + TEST_SEED_OFFSET
 
 
 def episode_blocks(episodes: int, workers: int) -> list[tuple[int, int]]:

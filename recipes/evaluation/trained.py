@@ -12,13 +12,15 @@ normalisation included: it sits inside the actor) from the checkpoint, through t
 ``state_dict`` the run saved. Two run layouts are read:
 
 - ``recipes/ppo_ue.py``: ``checkpoint.pt`` and the resolved ``config.yaml``;
-- ``recipes/ppo_ue_trainer.py``: TorchRL's trainer checkpoint ``trainer.pt`` and Hydra's
-  ``.hydra/config.yaml``.
+- ``recipes/mappo_ue.py``: the same two files, with the VMAS env and the multi-agent actor
+  (``family == "vmas"``; its env is a ``VmasEnv``, its actor reads ``("agents",
+  "observation")``);
+- ``recipes/ppo_ue_trainer.py``: TorchRL's trainer checkpoint ``trainer.pt`` and the resolved
+  ``config.yaml`` (``.hydra/config.yaml`` in a run Hydra wrote its config into).
 """
 
 from __future__ import annotations
 
-import shlex
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -29,12 +31,13 @@ from torchrl.modules import ProbabilisticActor
 
 from recipes.builders.factories import make_env, make_models
 from recipes.builders.vector_env import SyncGymEnv
-from recipes.evaluation.episodes import first_test_seed
+from recipes.evaluation.seeds import first_test_seed
 from recipes.runs.files import CheckpointError, load_checkpoint, read_checkpoint
 from torchrl_ue import UncertaintyGate
 
 RECIPE_CHECKPOINT, RECIPE_CONFIG = "checkpoint.pt", "config.yaml"
-TRAINER_CHECKPOINT, TRAINER_CONFIG = "trainer.pt", ".hydra/config.yaml"
+TRAINER_CHECKPOINT, TRAINER_CONFIG = "trainer.pt", "config.yaml"
+TRAINER_HYDRA_CONFIG = ".hydra/config.yaml"  # where Hydra kept a trainer run's config before
 # the trainer app's test episodes when its config has no ``test`` group
 TRAINER_TEST_EPISODES = 10
 
@@ -78,6 +81,8 @@ class TrainedRun:
     test_blocks: int
     model_config: DictConfig
     config: dict[str, Any]
+    family: str = "gym"  # "gym": a gymnasium vector env; "vmas": a VmasEnv (multi-agent)
+    observation_key: str | tuple[str, ...] = "observation"
 
     def make_env(
         self,
@@ -90,7 +95,25 @@ class TrainedRun:
         horizon by default), built as the run built its own; ``render`` goes to
         :func:`recipes.builders.factories.make_env` (``render_mode``, ``render_size``)."""
         steps = self.horizon if horizon is None else int(horizon)
+        if self.family == "vmas":
+            from recipes.builders import vmas_factories
+
+            env_cfg = OmegaConf.merge(self.model_config.env, {"max_steps": steps})
+            return vmas_factories.make_env(env_cfg, num_envs, 0 if seed is None else seed)
         return make_env(self.env_name, num_envs, steps, seed=seed, **render)
+
+    def run_block(self, policy, start: int, stop: int, horizon: int, seed: int, *, on_step=None):
+        """``(returns, lengths)`` of test episodes ``[start, stop)`` of ``policy`` side by side,
+        seeded as the run seeds its own (``recipes.evaluation.episodes.run_block`` or, for a
+        VMAS run, ``recipes.evaluation.vmas_episodes.run_vmas_block``)."""
+        if self.family == "vmas":
+            from recipes.evaluation.vmas_episodes import run_vmas_block
+
+            env_cfg = self.model_config.env
+            return run_vmas_block(env_cfg, policy, start, stop, horizon, seed, on_step=on_step)
+        from recipes.evaluation.episodes import run_block
+
+        return run_block(self.env_name, policy, start, stop, horizon, seed, on_step=on_step)
 
 
 def load_actor(run_dir: str | Path) -> ProbabilisticActor:
@@ -164,6 +187,8 @@ def _load_recipe_run(run_dir: Path) -> TrainedRun:
     except CheckpointError as err:
         raise RunLoadError(_first_line(err)) from None
     cfg = _read_config(run_dir / RECIPE_CONFIG)
+    if "gate" not in state and "policy" in state and "model" in cfg:
+        return _load_mappo_run(run_dir, checkpoint, state, cfg)
     if "gate" not in state:
         raise RunLoadError(f"{checkpoint} holds no gate state: not a recipe checkpoint.")
     try:
@@ -190,6 +215,47 @@ def _load_recipe_run(run_dir: Path) -> TrainedRun:
     )
 
 
+def _load_mappo_run(run_dir: Path, checkpoint: Path, state: dict, cfg: DictConfig) -> TrainedRun:
+    """A ``recipes/mappo_ue.py`` run: the VMAS env and the multi-agent actor its config builds,
+    loaded through the gate (or, with ``ue.gate=false``, the bare actor) it trained with."""
+    from recipes.builders import vmas_factories
+
+    try:
+        env = vmas_factories.make_env(cfg.env, 1, 0)
+        try:
+            actor = vmas_factories.make_models(cfg, env)[0]
+        finally:
+            env.close()
+        holder = UncertaintyGate(actor, eps=float(cfg.ue.eps)) if cfg.ue.gate else actor
+        horizon, episodes, seed = int(cfg.eval.max_steps), int(cfg.eval.episodes), int(cfg.seed)
+    except (OmegaConfBaseException, AttributeError, TypeError, ValueError) as err:
+        raise RunLoadError(
+            f"{run_dir / RECIPE_CONFIG} is not a mappo_ue.py config: {err}"
+        ) from None
+    try:
+        holder.load_state_dict(state["policy"])
+    except (RuntimeError, KeyError, TypeError, AttributeError) as err:
+        raise RunLoadError(
+            f"{checkpoint} does not fit the actor its run's config builds: {_first_line(err)}"
+        ) from None
+    return TrainedRun(
+        run_dir=run_dir,
+        app="mappo",
+        checkpoint=checkpoint,
+        frames=int(state["frames"]),
+        actor=actor.eval(),
+        env_name=str(cfg.env.name),
+        horizon=horizon,
+        episodes=episodes,
+        test_seed=first_test_seed(seed),
+        test_blocks=1,  # its test episodes run side by side in one VMAS env
+        model_config=OmegaConf.create({"env": OmegaConf.to_container(cfg.env, resolve=True)}),
+        config=OmegaConf.to_container(cfg, resolve=True),
+        family="vmas",
+        observation_key=("agents", "observation"),
+    )
+
+
 def _load_trainer_run(run_dir: Path) -> TrainedRun:
     checkpoint = run_dir / TRAINER_CHECKPOINT
     try:
@@ -198,7 +264,8 @@ def _load_trainer_run(run_dir: Path) -> TrainedRun:
         raise RunLoadError(str(err)) from None
     if not isinstance(state, dict) or "ue_gate" not in state:
         raise RunLoadError(f"{checkpoint} holds no ue_gate state: not a PPO-UE trainer checkpoint.")
-    cfg = _read_config(run_dir / TRAINER_CONFIG)
+    config = run_dir / TRAINER_CONFIG
+    cfg = _read_config(config if config.exists() else run_dir / TRAINER_HYDRA_CONFIG)
     try:
         env = cfg.env
         policy = OmegaConf.to_container(cfg.policy, resolve=True)
@@ -237,17 +304,3 @@ def _load_trainer_run(run_dir: Path) -> TrainedRun:
         model_config=model_cfg,
         config=OmegaConf.to_container(cfg, resolve=False),
     )
-
-
-def next_commands(run_dir: Path, *, logs: Path, plot: bool = True) -> str:
-    """The last lines of a finished run: where it is and the commands that come next."""
-    where = shlex.quote(str(run_dir))
-    lines = [
-        f"run finished: {run_dir} (logger output: {logs})",
-        f"  evaluate: python recipes/evaluate.py {where} [--episodes N] [--horizon H] [--seed S]",
-        f"  watch:    python recipes/evaluate.py {where} --video {where}/policy.mp4 --no-eval",
-        f"  export:   python recipes/evaluate.py {where} --export {where}/policy.pt2 --no-eval",
-    ]
-    if plot:
-        lines.append(f"  plot:     python recipes/analysis/plot_run.py {where}")
-    return "\n".join(lines)

@@ -18,8 +18,11 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.trainers import TrainerHookBase
 
-from recipes.evaluation.episodes import first_test_seed, run_block
+from recipes.evaluation.episodes import run_block
+from recipes.evaluation.seeds import first_test_seed
 from recipes.runs.files import CSVTable
+
+TEST_TABLE = "test.csv"  # the test episodes' rows, in the recipe's columns
 
 
 class EpisodeReturns(TrainerHookBase):
@@ -74,7 +77,7 @@ class TestEpisodes(TrainerHookBase):
     ) -> None:
         self.env_name, self.episodes, self.max_steps = env_name, int(episodes), int(max_steps)
         self.interval, self.seed = int(interval), first_test_seed(seed)
-        self.table = CSVTable(Path(run_dir) / "test.csv")
+        self.table = CSVTable(Path(run_dir) / TEST_TABLE)
         self.next_test = self.interval
         self.trainer = None
 

@@ -11,7 +11,6 @@ FFmpeg libraries, so :class:`MP4CSVLogger` is that logger with its videos writte
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import subprocess
 import sys
@@ -24,22 +23,13 @@ from torchrl.record.loggers.csv import CSVLogger
 from tqdm import tqdm
 
 from recipes.builders.factories import evaluate_episodes, make_env
+from recipes.checks.toolkit import missing_video_packages
 
 GL_BACKENDS = ("egl", "osmesa", "glfw")
-VIDEO_PACKAGES = ("imageio", "imageio_ffmpeg")
-# what the logger backends need to write a video, beside themselves
-LOGGER_VIDEO_PACKAGES = {"csv": VIDEO_PACKAGES, "tensorboard": ("moviepy",), "wandb": ("moviepy",)}
 
 
 class VideoUnavailable(RuntimeError):
     """No video can be made here (no OpenGL backend, or no encoder); the message is one line."""
-
-
-def missing_video_packages(backend: str = "csv") -> list[str]:
-    """The packages that writing a video through ``backend`` needs and this Python lacks."""
-    return [
-        p for p in LOGGER_VIDEO_PACKAGES.get(backend, ()) if importlib.util.find_spec(p) is None
-    ]
 
 
 def use_headless_gl() -> str:
@@ -127,7 +117,7 @@ def record_episodes(
         episodes: how many episodes to record.
         max_steps: a clip of at most this many steps per episode (default: the whole episode).
         size: frame width and height (default: the env's, 480 for MuJoCo).
-        progress: a progress bar over the steps (rendering costs ~0.1 s a frame on a CPU).
+        progress: a progress bar over the steps.
     """
     use_headless_gl()
     env = make_env(

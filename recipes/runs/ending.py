@@ -5,21 +5,12 @@ others run."""
 from __future__ import annotations
 
 import contextlib
+import shlex
 import sys
 import traceback
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
-from omegaconf import OmegaConf
-
-from recipes.checks.ppo_ue_config import ConfigError
-from recipes.runs.files import (
-    STRUCTURAL_KEYS,
-    CheckpointError,
-    check_compatible,
-    finished_by_tables,
-    load_checkpoint,
-)
 from recipes.runs.lock import LOCK_FILE, RunLock, RunLocked
 
 FAILED = "FAILED"
@@ -39,12 +30,26 @@ class RunInUse(RunFailed):
 
 def fail(message, run_dir: Path, status: int = 2) -> None:
     """One line on stderr and an exit status; removes the run dir if Hydra just made it empty
-    (but for this process's lock file)."""
+    (but for this process's lock file), and the empty parents Hydra made for it below the
+    working directory (``outputs/<env>/``)."""
     if run_dir.is_dir() and {p.name for p in run_dir.iterdir()} <= {LOCK_FILE}:
         (run_dir / LOCK_FILE).unlink(missing_ok=True)
         run_dir.rmdir()
+        remove_empty_parents(run_dir)
     print(message, file=sys.stderr)
     raise RunFailed(status, str(message))
+
+
+def remove_empty_parents(path: Path) -> None:
+    """Removes the empty folders above ``path`` that lie below the working directory."""
+    cwd = Path.cwd().resolve()
+    parent = path.resolve().parent
+    while parent != cwd and cwd in parent.parents:
+        try:
+            parent.rmdir()  # only an empty folder goes
+        except OSError:
+            return
+        parent = parent.parent
 
 
 @contextlib.contextmanager
@@ -58,6 +63,10 @@ def hold(run_dir: Path) -> Iterator[None]:
         raise RunInUse(2, str(err)) from None
     try:
         yield
+    except RunFailed as err:
+        if err.code == 2 and lock.created and (run_dir / LOCK_FILE).exists():
+            (run_dir / LOCK_FILE).unlink()  # a refused start leaves the directory as it found it
+        raise
     finally:
         lock.release()
 
@@ -89,46 +98,27 @@ def sweep_job(train: Callable, cfg, run_dir: Path) -> None:
         print(f"run {run_dir} failed: {detail.strip().splitlines()[-1]}", file=sys.stderr)
 
 
-def holds_checkpoint(resume, run_dir: Path, checkpoint: str) -> bool:
-    """Whether ``run_dir`` holds ``checkpoint``; refuses (one line, exit 2) ``resume=false`` on a
-    directory that holds one and ``resume=true`` on one that does not."""
-    has_checkpoint = (run_dir / checkpoint).exists()
-    if resume is False and has_checkpoint:
-        fail(
-            ConfigError("resume", False, f"{run_dir} already holds a run; pass resume=true"),
-            run_dir,
+def next_commands(
+    run_dir: Path, *, logs: Path | None = None, plot: bool = True, video: bool = True
+) -> str:
+    """The last lines of a finished run, the same for every app: where it is and the commands
+    that come next (``video``: the run's env renders headless; ``plot``: it has a
+    ``metrics.csv``)."""
+    where = shlex.quote(str(run_dir))
+    output = (
+        f"logger output: {logs}" if logs is not None else "metrics.csv, test.csv, checkpoint.pt"
+    )
+    lines = [
+        f"run finished: {run_dir} ({output})",
+        f"  evaluate: python recipes/evaluate.py {where} [--episodes N] [--horizon H] [--seed S]",
+    ]
+    if video:
+        lines.append(
+            f"  watch:    python recipes/evaluate.py {where} --video {where}/policy.mp4 --no-eval"
         )
-    if resume is True and not has_checkpoint:
-        fail(
-            ConfigError("resume", True, f"{run_dir} holds no {checkpoint} to resume from"), run_dir
-        )
-    return has_checkpoint
-
-
-def resume_state(
-    cfg,
-    run_dir: Path,
-    checkpoint: str,
-    horizons: Sequence[int],
-    keys: Sequence[str] = STRUCTURAL_KEYS,
-) -> dict | None:
-    """The checkpoint state a run continues from (None: a fresh start), read and vetted
-    (``keys`` must agree with ``cfg``) before anything in ``run_dir`` changes. A run already
-    complete, by its checkpoint or (``resume=auto`` without one) by its CSVs at every horizon
-    of ``horizons``, exits with status 0 and a line saying so."""
-    has_checkpoint = holds_checkpoint(cfg.resume, run_dir, checkpoint)
-    total = cfg.collector.total_frames
-    if cfg.resume == "auto" and not has_checkpoint and finished_by_tables(run_dir, total, horizons):
-        print(f"{run_dir}: already complete (by its CSVs), nothing to do")
-        raise SystemExit(0)
-    if not (has_checkpoint and cfg.resume):
-        return None
-    try:
-        state = load_checkpoint(run_dir / checkpoint)
-        check_compatible(state.get("config", {}), OmegaConf.to_container(cfg, resolve=True), keys)
-    except CheckpointError as err:
-        fail(f"error: cannot resume from {run_dir / checkpoint}: {err}", run_dir)
-    if state["frames"] >= total:
-        print(f"{run_dir}: already complete ({state['frames']} frames), nothing to do")
-        raise SystemExit(0)
-    return state
+    lines.append(
+        f"  export:   python recipes/evaluate.py {where} --export {where}/policy.pt2 --no-eval"
+    )
+    if plot:
+        lines.append(f"  plot:     python recipes/analysis/plot_run.py {where}")
+    return "\n".join(lines)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import csv
 import datetime
+import importlib.metadata
 import os
 import platform
 import random
@@ -41,9 +42,13 @@ class CSVTable:
                 self.fieldnames = next(csv.reader(f), None)
 
     def write(self, row: dict[str, Any]) -> None:
+        if self.fieldnames is not None and not self.path.exists():  # cleared by another handle
+            self.fieldnames = None
         new = self.fieldnames is None
         if new:
             self.fieldnames = list(row)
+        elif set(row) - set(self.fieldnames):  # a column the file did not have: widen it
+            self._widen([k for k in row if k not in self.fieldnames])
         with self.path.open("a", newline="") as f:
             writer = csv.DictWriter(f, fieldnames=self.fieldnames, extrasaction="ignore")
             if new:
@@ -51,6 +56,19 @@ class CSVTable:
             writer.writerow({k: _fmt(v) for k, v in row.items()})
             f.flush()
             os.fsync(f.fileno())
+
+    def _widen(self, columns: list[str]) -> None:
+        with self.path.open(newline="") as f:
+            rows = list(csv.DictReader(f))
+        self.fieldnames = [*self.fieldnames, *columns]
+        tmp = self.path.with_suffix(".tmp")
+        with tmp.open("w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=self.fieldnames, restval="")
+            writer.writeheader()
+            writer.writerows(rows)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, self.path)
 
     def clear(self) -> None:
         """Removes the file: a fresh run starts its table anew."""
@@ -149,10 +167,6 @@ def provenance(frames: int) -> dict[str, Any]:
     this process loaded (``+dirty`` when tracked files differed from it), the checkout's
     commit at this start (``head``: later than ``commit`` in a sweep worker that outlived
     commits), the machine, and versions."""
-    import gymnasium
-    import mujoco
-    import torchrl
-
     return {
         "started": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
         "frames": frames,
@@ -163,10 +177,17 @@ def provenance(frames: int) -> dict[str, Any]:
         "cpu": cpu_model(),
         "python": platform.python_version(),
         "torch": torch.__version__,
-        "torchrl": torchrl.__version__,
-        "gymnasium": gymnasium.__version__,
-        "mujoco": mujoco.__version__,
+        **{name: _version(name) for name in ("torchrl", "gymnasium", "mujoco")},
     }
+
+
+def _version(package: str) -> str:
+    """An installed package's version, without importing it (the VMAS app never loads
+    gymnasium)."""
+    try:
+        return importlib.metadata.version(package)
+    except importlib.metadata.PackageNotFoundError:
+        return ""
 
 
 def rng_state() -> dict[str, Any]:
