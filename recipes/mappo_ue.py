@@ -143,7 +143,7 @@ def _train(begun: lifecycle.RunStart) -> None:
             begun.refuse(f"error: cannot resume from {run_dir / CHECKPOINT}: {err}")
         next_eval, next_ckpt = state["next_eval"], state["next_ckpt"]
     metrics, tests = CSVTable(run_dir / "metrics.csv"), CSVTable(run_dir / "test.csv")
-    begun.accept([metrics, tests], {metrics: "iteration", tests: "frames"})
+    begun.accept({metrics: "iteration", tests: "frames"})
 
     # the collector's postproc: the done flags to the agents, then the scheduler (PU_k,
     # tau_{k+1} ranked from the batch's agent states, snapshot of theta_k); either order works

@@ -209,7 +209,7 @@ def _train(begun: lifecycle.RunStart) -> None:
     # the first write: FAILED gone, config.yaml, the CSVs cleared (a fresh run: rows of a run
     # killed before its first checkpoint) or cut back to the checkpoint, a provenance row
     metrics, tests = CSVTable(run_dir / "metrics.csv"), CSVTable(run_dir / "test.csv")
-    begun.accept([metrics, tests], {metrics: "iteration", tests: "frames"})
+    begun.accept({metrics: "iteration", tests: "frames"})
     logger = make_logger(cfg.logger.backend, run_dir, cfg.logger.project, video=cfg.eval.video)
 
     def guarded_schedule(batch):

@@ -89,7 +89,7 @@ def main(cfg: DictConfig) -> None:
             except (KeyError, RuntimeError, ValueError) as err:
                 begun.refuse(f"error: cannot resume from {run_dir / CHECKPOINT}: {err}")
         tests = CSVTable(run_dir / TEST_TABLE)
-        begun.accept([tests], {tests: "frames"})
+        begun.accept({tests: "frames"})
         trainer.train()
     print(next_commands(run_dir, logs=run_dir / begun.cfg.trainer.logger.exp_name, plot=False))
 

@@ -157,6 +157,12 @@ def test_the_trainer_app_refuses_without_a_trace_and_resumes_as_configured(tmp_p
         done = trainer_here(run, "resume=true")
         assert done.returncode == 2 and "in use by another training process" in done.stderr
         assert digest(run) == held
+    good = (run / "trainer.pt").read_bytes()
+    (run / "trainer.pt").write_bytes(b"\x00not a checkpoint")
+    corrupt = digest(run)
+    done = trainer_here(run, "resume=true")
+    assert done.returncode == 2 and "unreadable" in done.stderr and digest(run) == corrupt
+    (run / "trainer.pt").write_bytes(good)
     # the resume: its own U, the frames go on from the checkpoint
     done = trainer_here(run, "resume=true", "trainer.total_frames=768")
     assert done.returncode == 0, done.stderr[-3000:]

@@ -130,16 +130,33 @@ def test_a_run_resumes_from_its_checkpoint_with_contiguous_iterations(mappo_run,
     assert read_csv(run / "metrics.csv") == metrics
 
 
-def test_a_resume_keeps_the_runs_u_and_refuses_another_changing_nothing(tmp_path):
+def test_a_resume_keeps_the_runs_u_and_a_refused_start_changes_nothing(tmp_path):
+    from recipes.runs.lock import RunLock
     from tests.test_lifecycle import digest
 
     run = trained(tmp_path / "run", "ue.uncertainty=0.99", "collector.total_frames=1200")
     before = digest(run)
-    done = mappo_here(run, "resume=true", "ue.uncertainty=0.9")
-    assert done.returncode == 2
-    (line,) = done.stderr.strip().splitlines()
-    assert line.startswith("config error: ue.uncertainty=0.9 is invalid: 0.99, as the run in")
-    assert digest(run) == before
+    for overrides, message in [
+        (["resume=true", "ue.uncertainty=0.9"], "ue.uncertainty=0.9 is invalid: 0.99, as the run"),
+        (["resume=true", "optim.lr=-1"], "optim.lr=-1 is invalid"),
+        ([], "already holds a run; pass resume=true"),
+    ]:
+        done = mappo_here(run, *overrides)
+        assert done.returncode == 2, overrides
+        (line,) = done.stderr.strip().splitlines()
+        assert message in line
+        assert digest(run) == before
+    with RunLock(run):
+        held = digest(run)
+        done = mappo_here(run, "resume=true")
+        assert done.returncode == 2 and "in use by another training process" in done.stderr
+        assert digest(run) == held
+    good = (run / "checkpoint.pt").read_bytes()
+    (run / "checkpoint.pt").write_bytes(b"\x00not a checkpoint")
+    corrupt = digest(run)
+    done = mappo_here(run, "resume=true")
+    assert done.returncode == 2 and "unreadable" in done.stderr and digest(run) == corrupt
+    (run / "checkpoint.pt").write_bytes(good)
     done = mappo_here(run, "resume=true")  # TINY's 1,800 frames: the budget may grow
     assert done.returncode == 0, done.stderr[-3000:]
     metrics = read_csv(run / "metrics.csv")

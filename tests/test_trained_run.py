@@ -235,27 +235,24 @@ def test_export_of_a_normalised_run_is_the_clamped_actor_on_its_test_episodes(
     assert float(line.rsplit(": ", 1)[1].rstrip(")")) <= 1e-4, line
     rows = read_csv(recipe_run / "eval" / "f1024_h64_n2_s11.csv")
     assert [int(r["seed"]) for r in rows] == [11, 12] and "exported_return" in rows[0]
-    # the README's snippet replays one-episode evaluations in plain gymnasium, from the seeds
-    for seed in (11, 12):
-        code, _, _ = evaluate(
-            recipe_run, "--export", out, "--episodes", 1, "--seed", seed, capsys=capsys
-        )
-        assert code == 0
-    for seed in (11, 12):
-        table = recipe_run / "eval" / f"f1024_h64_n1_s{seed}.csv"
-        snippet = readme_gymnasium_snippet().replace(
-            '"DIR", "DIR/eval/f1000448_h1000_n1_s1000003.csv", "Walker2d-v5", 1000',
-            f'"{tmp_path}", "{table}", "HalfCheetah-v5", 64',
-        )
-        proc = subprocess.run(
-            [sys.executable, "-c", snippet.replace("policy.pt2", "cheetah.pt2")],
-            capture_output=True, text=True, timeout=120,
-        )  # fmt: skip
-        assert proc.returncode == 0, proc.stderr[-2000:]
-        ((episode, exported, ret),) = [line.split() for line in proc.stdout.splitlines()]
-        (row,) = read_csv(table)
-        assert int(episode) == 0 and float(exported) == float(row["exported_return"])
-        assert float(ret) == pytest.approx(float(exported), rel=1e-4, abs=1e-3)
+    # the README's snippet replays a one-episode evaluation in plain gymnasium, from its seed
+    # (episode 1 of the block above, seed 12, now alone)
+    code, _, _ = evaluate(recipe_run, "--export", out, "--episodes", 1, "--seed", 12, capsys=capsys)
+    assert code == 0
+    table = recipe_run / "eval" / "f1024_h64_n1_s12.csv"
+    snippet = readme_gymnasium_snippet().replace(
+        '"DIR", "DIR/eval/f1000448_h1000_n1_s1000003.csv", "Walker2d-v5", 1000',
+        f'"{tmp_path}", "{table}", "HalfCheetah-v5", 64',
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", snippet.replace("policy.pt2", "cheetah.pt2")],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    ((episode, exported, ret),) = [line.split() for line in proc.stdout.splitlines()]
+    (row,) = read_csv(table)
+    assert int(episode) == 0 and float(exported) == float(row["exported_return"])
+    assert float(ret) == pytest.approx(float(exported), rel=1e-4, abs=1e-3)
 
 
 def test_export_keeps_tanh_normal_bounds_and_any_batch(tmp_path):

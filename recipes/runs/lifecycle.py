@@ -105,8 +105,8 @@ def resume_config(
     before = flatten(saved)
     merged, changed = dict(now), {}
     for key, value in now.items():
-        if key not in before or before[key] == value:
-            continue
+        if key == "resume" or key not in before or before[key] == value:
+            continue  # resume: how this start treats the directory, not how the run trains
         if covers(free, key):
             changed[key] = (before[key], value)
         elif covers(overridden, key):
@@ -144,10 +144,10 @@ class RunStart:
         not load into the built objects): one line, exit status 2, nothing written."""
         fail(message, self.run_dir)
 
-    def accept(self, tables: Sequence[CSVTable], truncate: dict[CSVTable, str]) -> CSVTable:
+    def accept(self, tables: dict[CSVTable, str]) -> None:
         """The first write: FAILED removed, ``config.yaml`` saved, the ``tables`` cleared (a
-        fresh run) or cut back to the checkpoint (``truncate``: a table's column that counts
-        ``iteration`` or ``frames``), and a row in ``provenance.csv``. Returns that table."""
+        fresh run) or cut back to the checkpoint (each by its column that counts ``iteration``
+        or ``frames``), and a row in ``provenance.csv``."""
         (self.run_dir / FAILED).unlink(missing_ok=True)
         OmegaConf.save(self.cfg, self.run_dir / CONFIG_FILE, resolve=True)
         starts = CSVTable(self.run_dir / "provenance.csv")
@@ -155,12 +155,11 @@ class RunStart:
             for table in (*tables, starts):
                 table.clear()
         else:
-            for table, column in truncate.items():
+            for table, column in tables.items():
                 table.truncate(column, self.state[column] if column in self.state else self.frames)
         row = provenance(self.frames)
         row["changed"] = "; ".join(f"{k}={g!r} (was {s!r})" for k, (s, g) in self.changed.items())
         starts.write(row)
-        return starts
 
 
 def holds_checkpoint(resume, run_dir: Path, checkpoint: str) -> bool:
