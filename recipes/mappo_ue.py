@@ -25,7 +25,7 @@ import hydra
 import torch
 from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
@@ -38,11 +38,10 @@ from recipes.builders.vmas_factories import episode_returns, make_env, make_mode
 from recipes.checks.mappo_ue_config import validate_mappo
 from recipes.evaluation.seeds import first_test_seed
 from recipes.evaluation.vmas_episodes import TestEpisodes
-from recipes.runs import lifecycle
+from recipes.runs import lifecycle, records
 from recipes.runs.ending import fail, next_commands, sweep_job
 from recipes.runs.files import (
     CSVTable,
-    rng_state,
     save_checkpoint,
     set_rng_state,
 )
@@ -93,9 +92,9 @@ def _train(begun: lifecycle.RunStart) -> None:
     torch.set_num_threads(int(cfg.threads))
     torch.manual_seed(cfg.seed)
     batch_size = int(cfg.collector.frames_per_batch)
-    frames, iteration, wall_before = 0, 0, 0.0
-    if state is not None:
-        frames, iteration, wall_before = state["frames"], state["iteration"], state["wall_time"]
+    frames, iteration, wall_before, next_eval, next_ckpt = records.counters(
+        state, cfg.eval.interval, cfg.checkpoint.interval
+    )
     num_envs = batch_size // int(cfg.env.max_steps)
     env = make_env(cfg.env, num_envs, seed=cfg.seed + iteration)  # a resume: other env seeds
 
@@ -131,7 +130,6 @@ def _train(begun: lifecycle.RunStart) -> None:
     )
 
     # ---- resume -------------------------------------------------------------------------
-    next_eval, next_ckpt = cfg.eval.interval, cfg.checkpoint.interval
     if state is not None:
         try:
             (gate or actor).load_state_dict(state["policy"])
@@ -141,7 +139,6 @@ def _train(begun: lifecycle.RunStart) -> None:
                 scheduler.load_state_dict(state["scheduler"])
         except (KeyError, RuntimeError, ValueError) as err:
             begun.refuse(f"error: cannot resume from {run_dir / CHECKPOINT}: {err}")
-        next_eval, next_ckpt = state["next_eval"], state["next_ckpt"]
     metrics, tests = CSVTable(run_dir / "metrics.csv"), CSVTable(run_dir / "test.csv")
     begun.accept({metrics: "iteration", tests: "frames"})
 
@@ -179,19 +176,18 @@ def _train(begun: lifecycle.RunStart) -> None:
     def checkpoint() -> None:
         save_checkpoint(
             run_dir / CHECKPOINT,
-            {
-                "frames": frames,
-                "iteration": iteration,
-                "wall_time": wall_before + time.perf_counter() - start,
-                "next_eval": next_eval,
-                "next_ckpt": next_ckpt,
-                "policy": (gate or actor).state_dict(),
-                "critic": critic.state_dict(),
-                "optim": optim.state_dict(),
-                "scheduler": scheduler.state_dict() if scheduler is not None else None,
-                "rng": rng_state(),
-                "config": OmegaConf.to_container(cfg, resolve=True),
-            },
+            records.checkpoint_state(
+                cfg,
+                frames=frames,
+                iteration=iteration,
+                wall_time=wall_before + time.perf_counter() - start,
+                next_eval=next_eval,
+                next_ckpt=next_ckpt,
+                policy=(gate or actor).state_dict(),
+                critic=critic.state_dict(),
+                optim=optim.state_dict(),
+                scheduler=scheduler.state_dict() if scheduler is not None else None,
+            ),
         )
 
     # ---- training loop ------------------------------------------------------------------
@@ -230,24 +226,12 @@ def _train(begun: lifecycle.RunStart) -> None:
             collector.update_policy_weights_()
 
             now = time.perf_counter()
-            stats = scheduler.stats if scheduler is not None else {}
             row = {
                 "iteration": iteration,
                 "frames": frames,
                 "train_return": returns.mean().item() if returns.numel() else math.nan,
                 "train_episodes": returns.numel(),
-                **{
-                    key: stats.get(key, math.nan)
-                    for key in (
-                        "uncertainty",
-                        "tau",
-                        "next_tau",
-                        "posterior_uncertainty",
-                        "explore_fraction",
-                        "ratio_median",
-                        "ratio_q90",
-                    )
-                },  # fmt: skip
+                **records.gate_columns(scheduler.stats if scheduler is not None else None),
                 **{key: value / steps for key, value in sorted(sums.items())},
                 "lr": optim.param_groups[0]["lr"],
                 "fps": data.numel() / (now - tick),
@@ -265,19 +249,11 @@ def _train(begun: lifecycle.RunStart) -> None:
             finished = frames >= total
             if frames >= next_eval or finished:
                 test = test_episodes(actor)
-                tests.write({
-                    "frames": frames,
-                    "test_return_mean": test.mean().item(),
-                    "test_return_std": test.std().item() if test.numel() > 1 else 0.0,
-                    "test_episodes": test.numel(),
-                    "horizon": int(cfg.eval.max_steps),
-                })  # fmt: skip
+                tests.write(records.test_row(frames, test, cfg.eval.max_steps))
                 bar.write(f"frames {frames}: test return {test.mean():.3f} ± {test.std():.3f}")
-                while next_eval <= frames:
-                    next_eval += cfg.eval.interval
+                next_eval = records.next_due(next_eval, frames, cfg.eval.interval)
             if frames >= next_ckpt or finished:
-                while next_ckpt <= frames:
-                    next_ckpt += cfg.checkpoint.interval
+                next_ckpt = records.next_due(next_ckpt, frames, cfg.checkpoint.interval)
                 checkpoint()
             if finished:
                 break

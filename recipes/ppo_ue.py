@@ -34,7 +34,7 @@ import hydra
 import torch
 from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 from torchrl.objectives.value import GAE
 from tqdm import tqdm
 
@@ -57,12 +57,11 @@ from recipes.evaluation.video import (
     make_logger,
     record_episodes,
 )
-from recipes.runs import lifecycle
+from recipes.runs import lifecycle, records
 from recipes.runs.ending import fail, next_commands, sweep_job
 from recipes.runs.files import (
     STRUCTURAL_KEYS,
     CSVTable,
-    rng_state,
     save_checkpoint,
     set_rng_state,
 )
@@ -192,8 +191,9 @@ def _train(begun: lifecycle.RunStart) -> None:
     )
 
     # ---- resume -------------------------------------------------------------------------
-    frames, iteration, wall_before = 0, 0, 0.0
-    next_eval, next_ckpt = cfg.eval.interval, cfg.checkpoint.interval
+    frames, iteration, wall_before, next_eval, next_ckpt = records.counters(
+        state, cfg.eval.interval, cfg.checkpoint.interval
+    )
     if state is not None:
         try:
             gate.load_state_dict(state["gate"])
@@ -203,8 +203,6 @@ def _train(begun: lifecycle.RunStart) -> None:
             optim.load_state_dict(state["optim"])
         except (KeyError, RuntimeError, ValueError) as err:
             begun.refuse(f"error: cannot resume from {run_dir / CHECKPOINT}: {err}")
-        frames, iteration, wall_before = state["frames"], state["iteration"], state["wall_time"]
-        next_eval, next_ckpt = state["next_eval"], state["next_ckpt"]
         set_rng_state(state["rng"])
     # the first write: FAILED gone, config.yaml, the CSVs cleared (a fresh run: rows of a run
     # killed before its first checkpoint) or cut back to the checkpoint, a provenance row
@@ -237,20 +235,19 @@ def _train(begun: lifecycle.RunStart) -> None:
     def checkpoint() -> None:
         save_checkpoint(
             run_dir / CHECKPOINT,
-            {
-                "frames": frames,
-                "iteration": iteration,
-                "wall_time": wall_before + time.perf_counter() - start,
-                "next_eval": next_eval,
-                "next_ckpt": next_ckpt,
-                "gate": gate.state_dict(),
-                "critic": critic.state_dict(),
-                "loss": loss_module.state_dict(),
-                "scheduler": scheduler.state_dict(),
-                "optim": optim.state_dict(),
-                "rng": rng_state(),
-                "config": OmegaConf.to_container(cfg, resolve=True),
-            },
+            records.checkpoint_state(
+                cfg,
+                frames=frames,
+                iteration=iteration,
+                wall_time=wall_before + time.perf_counter() - start,
+                next_eval=next_eval,
+                next_ckpt=next_ckpt,
+                gate=gate.state_dict(),
+                critic=critic.state_dict(),
+                loss=loss_module.state_dict(),
+                scheduler=scheduler.state_dict(),
+                optim=optim.state_dict(),
+            ),
         )
 
     # the same test episodes at every evaluation, over eval.workers processes
@@ -258,13 +255,7 @@ def _train(begun: lifecycle.RunStart) -> None:
 
     def run_evaluation(horizon: int) -> None:
         returns = test_episodes(actor, horizon)  # deterministic: the gate is not involved
-        row = {
-            "frames": frames,
-            "test_return_mean": returns.mean().item(),
-            "test_return_std": returns.std().item() if returns.numel() > 1 else 0.0,
-            "test_episodes": returns.numel(),
-            "horizon": horizon,
-        }
+        row = records.test_row(frames, returns, horizon)
         tests.write(row)
         if horizon == cfg.eval.max_steps:
             logger.log_scalar("test_return", row["test_return_mean"], step=frames)
@@ -325,19 +316,12 @@ def _train(begun: lifecycle.RunStart) -> None:
             collector.update_policy_weights_()
 
             now = time.perf_counter()
-            stats = scheduler.stats
             row = {
                 "iteration": iteration,
                 "frames": frames,
                 "train_return": episode_returns.mean().item() if done.any() else math.nan,
                 "train_episodes": int(done.sum()),
-                "uncertainty": stats["uncertainty"],
-                "tau": stats["tau"],
-                "next_tau": stats["next_tau"],
-                "posterior_uncertainty": stats["posterior_uncertainty"],
-                "explore_fraction": stats["explore_fraction"],
-                "ratio_median": stats["ratio_median"],
-                "ratio_q90": stats["ratio_q90"],
+                **records.gate_columns(scheduler.stats),
                 **{key: value / steps for key, value in sorted(sums.items())},
                 "lr": optim.param_groups[0]["lr"],
                 "fps": data.numel() / (now - tick),
@@ -367,11 +351,9 @@ def _train(begun: lifecycle.RunStart) -> None:
                 run_evaluation(cfg.eval.max_steps)
                 for horizon in cfg.eval.final_horizons if finished else ():
                     run_evaluation(horizon)
-                while next_eval <= frames:
-                    next_eval += cfg.eval.interval
+                next_eval = records.next_due(next_eval, frames, cfg.eval.interval)
             if frames >= next_ckpt or finished:
-                while next_ckpt <= frames:
-                    next_ckpt += cfg.checkpoint.interval
+                next_ckpt = records.next_due(next_ckpt, frames, cfg.checkpoint.interval)
                 checkpoint()
             torch.set_num_threads(cfg.threads.collect)
             resumed = time.perf_counter()

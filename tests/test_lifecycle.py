@@ -169,3 +169,18 @@ def test_the_trainer_app_refuses_without_a_trace_and_resumes_as_configured(tmp_p
     assert OmegaConf.load(run / "config.yaml").trainer.uncertainty == 0.9
     assert [int(r["frames"]) for r in read_csv(run / "test.csv")] == [256, 512, 768]
     assert len(read_csv(run / "provenance.csv")) == 2
+
+
+def test_the_loops_records_are_one_piece_of_code():
+    import torch
+
+    from recipes.runs import records
+
+    assert records.next_due(512, 1024, 512) == 1536 and records.next_due(2048, 1024, 512) == 2048
+    assert records.counters(None, 200, 300) == (0, 0, 0.0, 200, 300)
+    row = records.test_row(512, torch.tensor([1.0, 3.0]), 64.0)
+    assert row == {"frames": 512, "test_return_mean": 2.0, "test_return_std": pytest.approx(2**0.5),
+                   "test_episodes": 2, "horizon": 64}  # fmt: skip
+    assert records.test_row(0, torch.tensor([1.0]), 8)["test_return_std"] == 0.0
+    columns = records.gate_columns(None)
+    assert list(columns) == list(records.GATE_COLUMNS) and all(v != v for v in columns.values())

@@ -4,7 +4,7 @@
 (``train_return``, ``train_episodes``), read from ``("next", "episode_reward")``, which the
 project's env keeps as TorchRL's ``RewardSum`` does. :class:`TestEpisodes` runs deterministic
 test episodes every ``interval`` frames and at the end, with the code of
-``recipes/evaluate.py`` (``recipes.evaluation.run_block``), logs ``test_return_mean`` /
+``recipes/evaluate.py`` (``recipes.evaluation.episodes.run_block``), logs ``test_return_mean`` /
 ``test_return_std`` and appends the rows to ``RUN_DIR/test.csv`` in the recipe's columns. Both
 are ``TrainerHookBase`` hooks: ``trainer.hooks`` in ``configs/ppo_ue_trainer.yaml`` lists them.
 """
@@ -21,6 +21,7 @@ from torchrl.trainers import TrainerHookBase
 from recipes.evaluation.episodes import run_block
 from recipes.evaluation.seeds import first_test_seed
 from recipes.runs.files import CSVTable
+from recipes.runs.records import next_due, test_row
 
 TEST_TABLE = "test.csv"  # the test episodes' rows, in the recipe's columns
 
@@ -92,18 +93,11 @@ class TestEpisodes(TrainerHookBase):
         frames = trainer.collected_frames
         if frames < self.next_test and frames < trainer.total_frames:
             return None
-        while self.next_test <= frames:
-            self.next_test += self.interval
+        self.next_test = next_due(self.next_test, frames, self.interval)
         returns = run_block(
             self.env_name, trainer.gate.actor, 0, self.episodes, self.max_steps, self.seed
         )[0]
-        row = {
-            "frames": frames,
-            "test_return_mean": returns.mean().item(),
-            "test_return_std": returns.std().item() if returns.numel() > 1 else 0.0,
-            "test_episodes": returns.numel(),
-            "horizon": self.max_steps,
-        }
+        row = test_row(frames, returns, self.max_steps)
         self.table.write(row)
         if trainer.logger is not None:
             for key in ("test_return_mean", "test_return_std"):
