@@ -32,6 +32,7 @@ collector:
 ue:
   uncertainty: 0.96          # U; 1.0 is plain PPO
   eps: 1.0e-8
+  window: 1                  # batches tau is ranked over (docs/algorithm.md rule 15); 1: the paper's
 
 policy:
   hidden: [64, 64]

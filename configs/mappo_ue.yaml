@@ -43,6 +43,7 @@ ue:
   gate: true           # false: no gate and no scheduler (plain MAPPO, for comparison)
   uncertainty: 0.96
   eps: 1.0e-8
+  window: 1            # batches tau is ranked over (docs/algorithm.md rule 15); 1: the paper's
 
 eval:
   episodes: 20         # test episodes (deterministic policy), one VMAS env each

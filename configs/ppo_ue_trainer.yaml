@@ -36,6 +36,7 @@ test:                       # deterministic test episodes (recipes/evaluation/tr
 
 trainer:
   uncertainty: 0.96
+  window: 1                          # batches tau is ranked over; 1: the paper's rule
   eps: 1.0e-8
   total_frames: 1_000_000
   num_epochs: 10

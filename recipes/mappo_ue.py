@@ -103,7 +103,7 @@ def _train(begun: lifecycle.RunStart) -> None:
     gate = scheduler = None
     if cfg.ue.gate:
         gate = UncertaintyGate(actor, eps=cfg.ue.eps)
-        scheduler = ThresholdScheduler(gate, uncertainty=cfg.ue.uncertainty)
+        scheduler = ThresholdScheduler(gate, uncertainty=cfg.ue.uncertainty, window=cfg.ue.window)
     loss_module = ClipPPOLoss(
         actor_network=actor,  # the bare actor: the gate stays on the collector
         critic_network=critic,

@@ -156,7 +156,7 @@ def _train(begun: lifecycle.RunStart) -> None:
     actor, critic, obs_norm = make_models(cfg, device=device)  # obs_norm: shared, in both
     std_schedule = scale_schedule(actor)  # None when the std is learned
     gate = UncertaintyGate(actor, eps=cfg.ue.eps)  # tau and the snapshot on the actor's device
-    scheduler = ThresholdScheduler(gate, uncertainty=cfg.ue.uncertainty)
+    scheduler = ThresholdScheduler(gate, uncertainty=cfg.ue.uncertainty, window=cfg.ue.window)
     loss_module = make_loss(
         cfg.loss, actor, critic
     )  # the bare actor: the gate stays on the collector

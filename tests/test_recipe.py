@@ -80,6 +80,15 @@ def test_the_tensorboard_logger_gets_pu_and_the_test_return(tmp_path):
     assert [e.step for e in scalars.Scalars("test_return")] == [512, 1024]
 
 
+def test_a_window_of_batches_ranks_tau_and_is_checkpointed(tmp_path):
+    run_recipe_here(tmp_path, "ue.window=3")
+    state = torch.load(tmp_path / "checkpoint.pt", weights_only=False)
+    assert state["scheduler"]["window_ratios"].shape == (2, 256)  # batches 3 and 4
+    assert state["config"]["ue"]["window"] == 3
+    metrics = read_csv(tmp_path / "metrics.csv")
+    assert float(metrics[2]["tau"]) > 0.0 and metrics[1]["next_tau"] == metrics[2]["tau"]
+
+
 def test_resume_continues_the_run_and_appends(tmp_path):
     run_recipe_here(tmp_path, "collector.total_frames=512", "policy.annealing_frames=1024")
     first = torch.load(tmp_path / "checkpoint.pt", weights_only=False)

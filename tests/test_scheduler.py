@@ -103,15 +103,70 @@ def test_missing_ratio_key_is_explained():
         sched(TensorDict({"x": torch.zeros(3)}, [3]))
 
 
-def test_state_dict_holds_k_only_and_round_trips():
+def test_state_dict_holds_k_and_the_window_and_round_trips():
     gate, sched = make_scheduler(0.9)
     for _ in range(3):
         step(sched, torch.rand(20))
     state = sched.state_dict()
-    assert list(state) == ["k"]
+    assert list(state) == ["k", "window_ratios"] and state["window_ratios"].numel() == 0
     _, fresh = make_scheduler(0.9)
     fresh.load_state_dict(state)
     assert int(fresh.k) == 3
+    _, older = make_scheduler(0.9)
+    older.load_state_dict({"k": torch.tensor(3)})  # saved before the window existed
+    assert int(older.k) == 3 and older.window_ratios.numel() == 0
+
+
+def tau_sequence(sched, batches) -> list[float]:
+    taus = []
+    for ratios in batches:
+        step(sched, ratios)
+        taus.append(sched.gate.tau.item())
+    return taus
+
+
+def test_window_one_is_the_papers_rule_bit_for_bit():
+    from torchrl_ue.functional import exploration_threshold
+
+    gen = torch.Generator().manual_seed(0)
+    batches = [torch.rand(50, generator=gen) * (k + 1) for k in range(6)]
+    _, sched = make_scheduler(0.9)
+    taus = tau_sequence(sched, batches)
+    assert taus == [exploration_threshold(b, 0.9).item() for b in batches]
+    assert sched.window == 1 and sched.window_ratios.numel() == 0
+
+
+def test_a_window_ranks_tau_over_the_last_batches_and_resumes_exactly():
+    from torchrl_ue.functional import exploration_threshold
+
+    gen = torch.Generator().manual_seed(1)
+    batches = [torch.rand(40, generator=gen) * (1 + k % 2) for k in range(7)]
+    gate = UncertaintyGate(make_actor())
+    sched = ThresholdScheduler(gate, 0.8, window=3)
+    taus = tau_sequence(sched, batches)
+    expected = [  # from batch 1 on: batch 0's ratios are 0 in a real run (rule 6)
+        exploration_threshold(torch.cat(batches[max(1, k - 2) if k else 0 : k + 1]), 0.8).item()
+        for k in range(len(batches))
+    ]
+    assert taus == expected
+    assert taus != [exploration_threshold(b, 0.8).item() for b in batches]
+    # a scheduler restored after batch 4 continues as the uninterrupted one
+    gate2 = UncertaintyGate(make_actor())
+    first = ThresholdScheduler(gate2, 0.8, window=3)
+    tau_sequence(first, batches[:4])
+    gate3 = UncertaintyGate(make_actor())
+    gate3.load_state_dict(gate2.state_dict())
+    restored = ThresholdScheduler(gate3, 0.8, window=3)
+    restored.load_state_dict(first.state_dict())
+    assert restored.window_ratios.shape == (2, 40)
+    assert tau_sequence(restored, batches[4:]) == taus[4:]
+
+
+@pytest.mark.parametrize("window", [0, -1, 1.5, True])
+def test_a_window_that_is_no_positive_integer_is_refused(window):
+    gate = UncertaintyGate(make_actor())
+    with pytest.raises(ValueError, match="window must be a positive integer"):
+        ThresholdScheduler(gate, 0.9, window=window)
 
 
 def test_passes_the_batch_through_unchanged():

@@ -9,6 +9,7 @@ module state, no TensorDict, each testable against a hand-computed case.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from decimal import Decimal
 
 import torch
@@ -17,6 +18,7 @@ __all__ = [
     "action_distance_ratio",
     "exploration_threshold",
     "num_exploited",
+    "pooled_exploration_threshold",
     "posterior_uncertainty",
 ]
 
@@ -151,6 +153,31 @@ def exploration_threshold(ratios: torch.Tensor, uncertainty: float) -> torch.Ten
         return flat.new_full((), math.inf)
     # kthvalue is 1-based: the (n+1)-th smallest is the n-th smallest, 0-based.
     return torch.kthvalue(flat, n + 1).values
+
+
+def pooled_exploration_threshold(
+    batches: Sequence[torch.Tensor], uncertainty: float
+) -> torch.Tensor:
+    r"""Exploration threshold ranked over the ratios of several batches together
+    (``docs/algorithm.md``, rule 15): :func:`exploration_threshold` of their union, so
+    :math:`n = \lfloor (1-U) \sum_j L_j \rfloor`. With one batch it is
+    :func:`exploration_threshold` of that batch, exactly.
+
+    Args:
+        batches (sequence of torch.Tensor): the ratios of each batch (oldest first), each
+            against the snapshot it was collected with.
+        uncertainty (float): the ratio uncertainty level :math:`U \in [0, 1]`.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_ue.functional import pooled_exploration_threshold
+        >>> old, new = torch.tensor([0.1, 0.2, 0.3]), torch.tensor([0.6, 0.7, 0.8])
+        >>> pooled_exploration_threshold([old, new], 0.5)  # n = floor(0.5 * 6) = 3
+        tensor(0.6000)
+    """
+    if len(batches) == 1:
+        return exploration_threshold(batches[0], uncertainty)
+    return exploration_threshold(torch.cat([b.detach().reshape(-1) for b in batches]), uncertainty)
 
 
 def posterior_uncertainty(ratios: torch.Tensor, tau: float | torch.Tensor) -> torch.Tensor:

@@ -12,7 +12,7 @@ from torchrl.envs.transforms import Transform
 
 from torchrl_ue.functional import (
     check_uncertainty,
-    exploration_threshold,
+    pooled_exploration_threshold,
     posterior_uncertainty,
 )
 from torchrl_ue.gate import UncertaintyGate
@@ -50,6 +50,15 @@ def shut_down_copying_collector(frame) -> None:
         del frame  # no reference cycle through the frames
 
 
+def take_saved_window_shape(module, state_dict, prefix, *args) -> None:
+    """A load pre-hook: the ``window_ratios`` buffer takes the saved one's shape (it grows
+    over the first batches), and a state saved before the buffer existed loads an empty one."""
+    key = prefix + "window_ratios"
+    if key not in state_dict:
+        state_dict[key] = module.window_ratios.new_zeros(0, 0)
+    module.window_ratios = module.window_ratios.new_zeros(state_dict[key].shape)
+
+
 class ThresholdScheduler(Transform):
     r"""Sets the next exploration threshold of an :class:`~torchrl_ue.UncertaintyGate`.
 
@@ -85,6 +94,13 @@ class ThresholdScheduler(Transform):
         quantiles (sequence of float, optional): ratio quantiles reported in
             :attr:`stats` as ``ratio_q<100 q>`` (``ratio_median`` for 0.5).
             Defaults to ``(0.1, 0.5, 0.9)``.
+        window (int, optional): :math:`\tau_{k+1}` is ranked over the ratios of the last
+            ``window`` batches together (``docs/algorithm.md``, rule 15;
+            :func:`~torchrl_ue.functional.pooled_exploration_threshold`), each against the
+            snapshot it was collected with, from batch 1 on (batch 0's snapshot is
+            :math:`\theta_0` itself, so its ratios are all 0). Defaults to ``1``: the paper's
+            rule, batch :math:`k` alone. The earlier batches' ratios are the buffer
+            ``window_ratios``, so a restored ``state_dict`` continues exactly.
 
     Attributes:
         stats (dict): after each batch, ``k``, ``uncertainty`` (:math:`U_k`),
@@ -132,6 +148,7 @@ class ThresholdScheduler(Transform):
         uncertainty: float | Callable[[int], float],
         *,
         quantiles: Sequence[float] = (0.1, 0.5, 0.9),
+        window: int = 1,
     ) -> None:
         if not isinstance(gate, UncertaintyGate):
             raise TypeError(f"gate must be an UncertaintyGate, got {type(gate).__name__}.")
@@ -147,6 +164,13 @@ class ThresholdScheduler(Transform):
         self.uncertainty = uncertainty
         self.quantiles = tuple(float(q) for q in quantiles)
         self.register_buffer("k", torch.zeros((), dtype=torch.long))
+        if isinstance(window, bool) or int(window) != window or window < 1:
+            raise ValueError(f"window must be a positive integer, got {window!r}.")
+        self.window = int(window)
+        # the ratios of the last window - 1 batches, oldest first ([batches, L]); its shape
+        # grows over the first batches, so a loaded state_dict brings its own
+        self.register_buffer("window_ratios", torch.zeros(0, 0))
+        self.register_load_state_dict_pre_hook(take_saved_window_shape)
         self.stats: dict[str, float] = {}
 
     @property
@@ -177,10 +201,20 @@ class ThresholdScheduler(Transform):
         ratios = ratios.detach().reshape(-1).float()
         u = self.uncertainty_at(k)
         tau = gate.tau.detach().clone()
+        pooled = [*self.window_ratios.to(ratios.device), ratios]
+        if len(pooled) > 1 and self.window_ratios.shape[1] != ratios.numel():
+            raise ValueError(
+                f"batch {k} has {ratios.numel()} ratios where the earlier batches of the window "
+                f"had {self.window_ratios.shape[1]}: window > 1 needs batches of one size."
+            )
         try:
-            next_tau = exploration_threshold(ratios, u)
+            next_tau = pooled_exploration_threshold(pooled, u)
         except ValueError as err:
             raise ValueError(f"batch {k}: action distance ratio: {err}") from None
+        if self.window > 1 and k >= 1:  # batch 0's ratios are 0 by construction (rule 6)
+            self.window_ratios = torch.stack(pooled[-(self.window - 1) :]).to(
+                self.window_ratios.device
+            )
         pu = posterior_uncertainty(ratios, tau)
 
         gate.tau.copy_(next_tau)

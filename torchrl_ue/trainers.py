@@ -168,6 +168,7 @@ def make_ue_trainer(
     *,
     uncertainty: float,
     eps: float = 1e-8,
+    window: int = 1,
     actor_network,
     critic_network,
     collector: Callable[..., Any],
@@ -190,6 +191,7 @@ def make_ue_trainer(
     Keyword Args:
         uncertainty: U, the ratio uncertainty level (1.0 is plain PPO).
         eps: the ratio's denominator floor.
+        window: batches τ is ranked over (``ThresholdScheduler``'s ``window``; 1: the paper's).
         actor_network, critic_network: the models, or factories of them.
         collector, loss_module, optimizer: partials, completed here.
         total_frames: defaults to the collector's.
@@ -209,7 +211,7 @@ def make_ue_trainer(
     check_synchronous(getattr(collector, "func", collector), getattr(collector, "keywords", {}))
     actor, critic = _built(actor_network), _built(critic_network)
     gate = UncertaintyGate(actor, eps=eps)
-    scheduler = ThresholdScheduler(gate, uncertainty=uncertainty)
+    scheduler = ThresholdScheduler(gate, uncertainty=uncertainty, window=window)
     # one process shares the gate itself (nothing to send); workers hold copies in shared memory
     single = getattr(collector, "func", None) is Collector
     scheme = NoWeightSyncScheme() if single else SharedMemWeightSyncScheme()
@@ -247,29 +249,32 @@ def make_reinforce_ue_trainer(**kwargs):
 
 @dataclass
 class PPOUETrainerConfig(PPOTrainerConfig):
-    """TorchRL's ``PPOTrainerConfig`` with PPO-UE's two numbers; built by
+    """TorchRL's ``PPOTrainerConfig`` with PPO-UE's numbers; built by
     :func:`make_ppo_ue_trainer`."""
 
     uncertainty: float = 0.96
     eps: float = 1e-8
+    window: int = 1
     _target_: str = "torchrl_ue.trainers.make_ppo_ue_trainer"
 
 
 @dataclass
 class A2CUETrainerConfig(A2CTrainerConfig):
-    """TorchRL's ``A2CTrainerConfig`` with PPO-UE's two numbers."""
+    """TorchRL's ``A2CTrainerConfig`` with PPO-UE's numbers."""
 
     uncertainty: float = 0.96
     eps: float = 1e-8
+    window: int = 1
     _target_: str = "torchrl_ue.trainers.make_a2c_ue_trainer"
 
 
 @dataclass
 class ReinforceUETrainerConfig(ReinforceTrainerConfig):
-    """TorchRL's ``ReinforceTrainerConfig`` with PPO-UE's two numbers."""
+    """TorchRL's ``ReinforceTrainerConfig`` with PPO-UE's numbers."""
 
     uncertainty: float = 0.96
     eps: float = 1e-8
+    window: int = 1
     _target_: str = "torchrl_ue.trainers.make_reinforce_ue_trainer"
 
 

@@ -120,6 +120,7 @@ def minibatch_size(cfg, fpb: int) -> None:
 
 def ue(cfg) -> None:
     check(cfg, "ue.uncertainty", lambda v: is_number(v) and 0 <= v <= 1, "a number in [0, 1]")
+    positive_int(cfg, "ue.window")
     positive_number(cfg, "ue.eps")
 
 

@@ -55,6 +55,7 @@ def validate_trainer(cfg: DictConfig) -> None:
     check(cfg, "trainer.seed", lambda v: is_int(v) and v >= 0, "a non-negative integer")
     check(cfg, "resume", lambda v: v is True or v is False or v == "auto", "true, false or auto")
     check(cfg, "trainer.uncertainty", lambda v: is_number(v) and 0 <= v <= 1, "a number in [0, 1]")
+    positive_int(cfg, "trainer.window")
     positive_number(cfg, "trainer.eps")
     for key in ("test.interval", "test.episodes", "test.max_steps"):
         positive_int(cfg, key)
