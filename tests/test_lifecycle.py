@@ -121,6 +121,22 @@ def test_a_refused_config_leaves_no_directory_behind(tmp_path, monkeypatch):
     assert list(tmp_path.iterdir()) == []  # no outputs/<env>/ either
 
 
+def refuses_a_second_writer_and_a_corrupt_checkpoint(start, run: Path, checkpoint: str) -> None:
+    """``start(run, "resume=true")`` of any app: refused in one line with no byte changed while
+    another process holds the run's lock, and with its checkpoint corrupted (then restored)."""
+    with RunLock(run):
+        held = digest(run)
+        done = start(run, "resume=true")
+        assert done.returncode == 2 and "in use by another training process" in done.stderr
+        assert digest(run) == held
+    good = (run / checkpoint).read_bytes()
+    (run / checkpoint).write_bytes(b"\x00not a checkpoint")
+    corrupt = digest(run)
+    done = start(run, "resume=true")
+    assert done.returncode == 2 and "unreadable" in done.stderr and digest(run) == corrupt
+    (run / checkpoint).write_bytes(good)
+
+
 TRAINER = ROOT / "recipes" / "ppo_ue_trainer.py"
 TRAINER_TINY = ("env.name=Hopper-v5", "env.num_envs=2", "frames_per_batch=256",
                 "minibatch_size=128", "trainer.optim_steps_per_batch=2", "trainer.num_epochs=1",
@@ -152,17 +168,7 @@ def test_the_trainer_app_refuses_without_a_trace_and_resumes_as_configured(tmp_p
         (line,) = done.stderr.strip().splitlines()
         assert message in line
         assert digest(run) == before
-    with RunLock(run):  # a second writer
-        held = digest(run)
-        done = trainer_here(run, "resume=true")
-        assert done.returncode == 2 and "in use by another training process" in done.stderr
-        assert digest(run) == held
-    good = (run / "trainer.pt").read_bytes()
-    (run / "trainer.pt").write_bytes(b"\x00not a checkpoint")
-    corrupt = digest(run)
-    done = trainer_here(run, "resume=true")
-    assert done.returncode == 2 and "unreadable" in done.stderr and digest(run) == corrupt
-    (run / "trainer.pt").write_bytes(good)
+    refuses_a_second_writer_and_a_corrupt_checkpoint(trainer_here, run, "trainer.pt")
     # the resume: its own U, the frames go on from the checkpoint
     done = trainer_here(run, "resume=true", "trainer.total_frames=768")
     assert done.returncode == 0, done.stderr[-3000:]

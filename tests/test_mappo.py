@@ -131,8 +131,7 @@ def test_a_run_resumes_from_its_checkpoint_with_contiguous_iterations(mappo_run,
 
 
 def test_a_resume_keeps_the_runs_u_and_a_refused_start_changes_nothing(tmp_path):
-    from recipes.runs.lock import RunLock
-    from tests.test_lifecycle import digest
+    from tests.test_lifecycle import digest, refuses_a_second_writer_and_a_corrupt_checkpoint
 
     run = trained(tmp_path / "run", "ue.uncertainty=0.99", "collector.total_frames=1200")
     before = digest(run)
@@ -146,17 +145,7 @@ def test_a_resume_keeps_the_runs_u_and_a_refused_start_changes_nothing(tmp_path)
         (line,) = done.stderr.strip().splitlines()
         assert message in line
         assert digest(run) == before
-    with RunLock(run):
-        held = digest(run)
-        done = mappo_here(run, "resume=true")
-        assert done.returncode == 2 and "in use by another training process" in done.stderr
-        assert digest(run) == held
-    good = (run / "checkpoint.pt").read_bytes()
-    (run / "checkpoint.pt").write_bytes(b"\x00not a checkpoint")
-    corrupt = digest(run)
-    done = mappo_here(run, "resume=true")
-    assert done.returncode == 2 and "unreadable" in done.stderr and digest(run) == corrupt
-    (run / "checkpoint.pt").write_bytes(good)
+    refuses_a_second_writer_and_a_corrupt_checkpoint(mappo_here, run, "checkpoint.pt")
     done = mappo_here(run, "resume=true")  # TINY's 1,800 frames: the budget may grow
     assert done.returncode == 0, done.stderr[-3000:]
     metrics = read_csv(run / "metrics.csv")
