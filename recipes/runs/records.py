@@ -43,9 +43,6 @@ def test_row(frames: int, returns: torch.Tensor, horizon: int) -> dict[str, Any]
     }
 
 
-test_row.__test__ = False  # not a pytest test
-
-
 def next_due(due: int, frames: int, interval: int) -> int:
     """The next multiple of ``interval`` steps after ``frames``, from ``due`` on."""
     while due <= frames:
