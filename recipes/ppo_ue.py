@@ -45,7 +45,13 @@ from recipes.builders.factories import (
     resolve_device,
     scale_schedule,
 )
-from recipes.builders.update import make_optimizer, make_update, set_lr
+from recipes.builders.update import (
+    make_optimizer,
+    make_update,
+    minibatch_keys,
+    minibatches,
+    set_lr,
+)
 from recipes.checks.ppo_ue_config import validate
 from recipes.checks.toolkit import ConfigError, config_store_clashes, renamed_group_override
 from recipes.evaluation.episodes import Evaluator
@@ -71,15 +77,6 @@ from torchrl_ue import ThresholdScheduler, UncertaintyGate
 
 CONFIGS = str(Path(__file__).resolve().parents[1] / "configs")
 CHECKPOINT = "checkpoint.pt"
-
-
-def minibatches(flat, size: int):
-    """One epoch: the whole batch as it is when ``size`` covers it, else shuffled slices."""
-    if size >= flat.numel():
-        yield flat
-        return
-    for idx in torch.randperm(flat.numel(), device=flat.device).split(size):
-        yield flat[idx]
 
 
 def main() -> None:
@@ -186,6 +183,7 @@ def _train(begun: lifecycle.RunStart) -> None:
     )
     if cfg.compile.step:
         update = torch.compile(update, **compile_kwargs)
+    batch_keys = minibatch_keys(loss_module)  # what a minibatch carries to the loss
     advantage_fn = (
         torch.compile(advantage, **compile_kwargs) if cfg.compile.advantage else advantage
     )
@@ -300,7 +298,7 @@ def _train(begun: lifecycle.RunStart) -> None:
             logged: dict[str, list[torch.Tensor]] = {}  # read once, after the epochs
             steps = 0
             for _ in range(cfg.optim.epochs):
-                for batch in minibatches(flat, cfg.optim.minibatch_size):
+                for batch in minibatches(flat, cfg.optim.minibatch_size, batch_keys):
                     loss, terms = update(batch)
                     require_finite(iteration, "loss", loss)
                     for key, value in terms.items():

@@ -161,17 +161,51 @@ def test_same_seed_gives_identical_csvs(tmp_path):
     assert len(tables[0][0]) == 4 and len(tables[0][1]) == 2
 
 
-def test_minibatches_full_batch_is_the_batch_itself_else_a_partition(recipe_module):  # noqa: F811
+def test_minibatches_full_batch_is_the_batch_itself_else_a_partition():
     from tensordict import TensorDict
+
+    from recipes.builders.update import minibatches
 
     flat = TensorDict({"x": torch.arange(10)}, batch_size=[10])
     state = torch.get_rng_state()
-    (whole,) = list(recipe_module.minibatches(flat, 10))
+    (whole,) = list(minibatches(flat, 10))
     assert whole is flat  # no copy for full-batch epochs
     assert torch.equal(torch.get_rng_state(), state)  # and no draw from the RNG
-    parts = list(recipe_module.minibatches(flat, 4))
+    parts = list(minibatches(flat, 4))
     assert [p.numel() for p in parts] == [4, 4, 2]
     assert sorted(torch.cat([p["x"] for p in parts]).tolist()) == list(range(10))
+
+
+def test_minibatches_are_the_per_step_gathers_of_one_permutation_with_the_loss_keys():
+    # gathered once per epoch and sliced: the same samples, in the same order, as indexing the
+    # batch with each slice of the epoch's one randperm, carrying only what the loss reads
+    from tensordict import TensorDict
+
+    from recipes.builders.factories import make_loss, make_models
+    from recipes.builders.update import minibatch_keys, minibatches
+
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(str(ROOT / "configs"), version_base="1.3"):
+        cfg = compose("config", overrides=["experiment=standard"])
+    actor, critic, _ = make_models(cfg)
+    loss = make_loss(cfg.loss, actor, critic)
+    keys = minibatch_keys(loss)
+    assert {"observation", "action", "action_log_prob", "advantage", "value_target"} <= set(keys)
+    assert "ue_ratio" not in keys and ("next", "episode_reward") not in keys
+    flat = TensorDict(
+        {key: torch.randn(70, 3) for key in [*keys, "ue_ratio", ("next", "episode_reward")]},
+        batch_size=[70],
+    )
+    torch.manual_seed(5)
+    parts = list(minibatches(flat, 16, keys))
+    torch.manual_seed(5)
+    expected = [flat[idx] for idx in torch.randperm(70).split(16)]
+    assert [p.numel() for p in parts] == [16, 16, 16, 16, 6]
+    for part, want in zip(parts, expected, strict=True):
+        assert set(part.keys(True, True)) == set(keys)
+        for key in keys:
+            assert torch.equal(part[key], want[key])
 
 
 def test_provenance_names_the_loaded_code_not_a_later_checkout(monkeypatch):

@@ -21,6 +21,33 @@ from tensordict import TensorDictBase
 DIAGNOSTICS = ("kl_approx", "clip_fraction", "entropy")
 
 
+def minibatch_keys(loss_module) -> list:
+    """The entries a TorchRL on-policy loss reads from a batch whose advantage is already
+    computed: its ``in_keys`` and its ``advantage`` and ``value_target`` keys (``tensor_keys``),
+    sorted so that every process gathers them in the same order."""
+    tensor_keys = loss_module.tensor_keys
+    keys = {*loss_module.in_keys, tensor_keys.advantage, tensor_keys.value_target}
+    return sorted(keys, key=lambda key: (key,) if isinstance(key, str) else key)
+
+
+def minibatches(flat: TensorDictBase, size: int, keys: list | None = None):
+    """One epoch over ``flat``: the batch itself when ``size`` covers it; else one permutation,
+    the batch gathered once in that order (only ``keys``, when given) and its consecutive
+    ``size``-sample slices, views of that one copy.
+
+    Each slice holds exactly what ``flat[idx]`` would for the same slice ``idx`` of the
+    permutation, from the same single ``randperm`` draw per epoch, so a run's minibatches are
+    those of indexing ``flat`` per step; gathering once saves a gather of every entry per step.
+    """
+    if size >= flat.numel():
+        yield flat
+        return
+    source = flat if keys is None else flat.select(*keys)
+    shuffled = source[torch.randperm(flat.numel(), device=flat.device)]
+    for begin in range(0, flat.numel(), size):
+        yield shuffled[begin : begin + size]
+
+
 def logged_terms(terms: TensorDictBase) -> dict[str, torch.Tensor]:
     """The loss terms and diagnostics the recipe logs, detached, one scalar each."""
     return {
