@@ -148,7 +148,8 @@ class UncertaintyGate(TensorDictModuleBase):
         batch: use :class:`~torchrl_ue.ThresholdScheduler` as the collector's
         ``postproc``. Without it the gate stays at :math:`\tau = 0` (plain PPO);
         a gate inside a collector warns once when it starts a second batch with
-        the state of the first.
+        the state of the first. A compiled gate (``torch.compile``, a collector's
+        ``compile_policy``) skips that check, so that its forward stays one graph.
 
     Examples:
         >>> import torch
@@ -286,7 +287,8 @@ class UncertaintyGate(TensorDictModuleBase):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         if exploration_type() not in (ExplorationType.RANDOM, None):
             return self.actor(tensordict)
-        self.check_scheduled(tensordict.numel())
+        if not torch.compiler.is_compiling():  # a compiled gate stays one graph
+            self.check_scheduled(tensordict.numel())
         with set_exploration_type(ExplorationType.RANDOM):
             tensordict = self.actor(tensordict)
         # the current distribution from the loc / scale the actor just wrote (no second forward)
