@@ -347,9 +347,8 @@ def test_standard_experiment_composes_and_trains_on_each_task(recipe_module, tmp
     assert (cfg.optim.epochs, cfg.optim.minibatch_size, cfg.env.max_episode_steps) == (10, 64, 1000)
     assert cfg.policy.std == "learned" and cfg.optim.anneal_lr and cfg.eval.episodes == 20
     assert cfg.env.num_envs * cfg.collector.workers == cfg.collector.envs == 8
-    assert (
-        cfg.compile.step and cfg.compile.advantage and cfg.compile.policy and not cfg.compile.loss
-    )
+    assert cfg.compile.step and cfg.compile.policy and not cfg.compile.loss
+    assert not cfg.compile.advantage and cfg.threads.train == 1
     code, stderr = run_in_process(
         recipe_module, tmp_path, f"env={task}", "collector.envs=2",
         "collector.workers=1", "collector.frames_per_batch=128", "collector.total_frames=256",

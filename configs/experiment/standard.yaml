@@ -39,7 +39,9 @@ eval:
   episodes: 20
   max_steps: 1000
   interval: 100_000
-compile:   # the whole gradient step, GAE and the collector's policy: the fastest whole 1M-frame run
-  step: true   # (docs/performance.md, "Whole runs")
-  advantage: true
+threads:
+  train: 1   # 64-sample steps: a second thread costs more than it brings (docs/performance.md)
+compile:   # the whole gradient step and the collector's policy: the fastest whole 1M-frame run
+  step: true   # (docs/performance.md, "Where the time goes")
+  advantage: false   # GAE compiles in ~10 s with a recompile and saves ~4 ms an iteration
   policy: true
