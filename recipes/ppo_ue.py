@@ -28,6 +28,7 @@ import copy
 import math
 import sys
 import time
+from functools import partial
 from pathlib import Path
 
 import hydra
@@ -49,8 +50,8 @@ from recipes.builders.update import (
     make_optimizer,
     make_update,
     minibatch_keys,
-    minibatches,
     set_lr,
+    train_epochs,
 )
 from recipes.checks.ppo_ue_config import validate
 from recipes.checks.toolkit import ConfigError, config_store_clashes, renamed_group_override
@@ -294,17 +295,14 @@ def _train(begun: lifecycle.RunStart) -> None:
             with torch.no_grad():
                 advantage_fn(data)
             advantaged = time.perf_counter()
-            flat = data.reshape(-1)
-            logged: dict[str, list[torch.Tensor]] = {}  # read once, after the epochs
-            steps = 0
-            for _ in range(cfg.optim.epochs):
-                for batch in minibatches(flat, cfg.optim.minibatch_size, batch_keys):
-                    loss, terms = update(batch)
-                    require_finite(iteration, "loss", loss)
-                    for key, value in terms.items():
-                        logged.setdefault(key, []).append(value)
-                    steps += 1
-            sums = {key: torch.stack(v).sum().item() for key, v in logged.items()}
+            terms = train_epochs(
+                update,
+                data.reshape(-1),
+                epochs=cfg.optim.epochs,
+                minibatch_size=cfg.optim.minibatch_size,
+                keys=batch_keys,
+                check=partial(require_finite, iteration, "loss"),
+            )
             updated = time.perf_counter()
             if std_schedule is not None:
                 std_schedule.step(data.numel())
@@ -320,7 +318,7 @@ def _train(begun: lifecycle.RunStart) -> None:
                 "train_return": episode_returns.mean().item() if done.any() else math.nan,
                 "train_episodes": int(done.sum()),
                 **records.gate_columns(scheduler.stats),
-                **{key: value / steps for key, value in sorted(sums.items())},
+                **terms,
                 "lr": optim.param_groups[0]["lr"],
                 "fps": data.numel() / (now - tick),
                 # seconds of this iteration in collection (with the postproc), in GAE +

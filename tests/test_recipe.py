@@ -179,12 +179,11 @@ def test_minibatches_full_batch_is_the_batch_itself_else_a_partition():
 def test_minibatches_are_the_per_step_gathers_of_one_permutation_with_the_loss_keys():
     # gathered once per epoch and sliced: the same samples, in the same order, as indexing the
     # batch with each slice of the epoch's one randperm, carrying only what the loss reads
+    from hydra import compose, initialize_config_dir
     from tensordict import TensorDict
 
     from recipes.builders.factories import make_loss, make_models
     from recipes.builders.update import minibatch_keys, minibatches
-
-    from hydra import compose, initialize_config_dir
 
     with initialize_config_dir(str(ROOT / "configs"), version_base="1.3"):
         cfg = compose("config", overrides=["experiment=standard"])

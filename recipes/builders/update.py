@@ -57,6 +57,31 @@ def logged_terms(terms: TensorDictBase) -> dict[str, torch.Tensor]:
     }
 
 
+def train_epochs(
+    update: Callable[[TensorDictBase], tuple[torch.Tensor, dict[str, torch.Tensor]]],
+    flat: TensorDictBase,
+    *,
+    epochs: int,
+    minibatch_size: int,
+    keys: list | None,
+    check: Callable[[torch.Tensor], None],
+) -> dict[str, float]:
+    """``epochs`` passes of :func:`minibatches` over ``flat``, one ``update`` each; ``check``
+    sees every step's loss (the recipe stops at a non-finite one). Returns each logged term's
+    mean over the steps, read from the tensors once, after the epochs."""
+    logged: dict[str, list[torch.Tensor]] = {}
+    for _ in range(epochs):
+        for batch in minibatches(flat, minibatch_size, keys):
+            loss, terms = update(batch)
+            check(loss)
+            for key, value in terms.items():
+                logged.setdefault(key, []).append(value)
+    return {
+        key: torch.stack(values).sum().item() / len(values)
+        for key, values in sorted(logged.items())
+    }
+
+
 def make_optimizer(
     params: Iterable[torch.nn.Parameter], *, lr: float, eps: float, tensor_lr: bool
 ) -> torch.optim.Adam:
