@@ -11,14 +11,19 @@ For each setting (``experiment=standard``: 2,048 frames per update, 10 epochs of
 minibatches; ``experiment=paper``: 80 full-batch epochs) the contenders are
 
 - the recipe (U = 0.96) in each ``--variants`` of its compile keys: ``eager`` (none),
-  ``step`` (``compile.step`` and ``compile.advantage``: the whole gradient step and GAE),
-  ``step+policy`` (also the collector's policy), ``loss+policy`` (the loss module's forward
-  and the policy); the variant equal to the experiment's own compile keys is marked
-  ``(default)``, and ratios are taken of it;
+  ``step`` (``compile.step``: the whole gradient step), ``step+policy`` (also the
+  collector's policy), ``loss+policy`` (the loss module's forward and the policy); the variant
+  equal to the experiment's own compile keys is marked ``(default)``, and ratios are taken of
+  it (``--skip-default`` leaves it out when it is not listed: ratios then go unreported);
 - ``SB3 PPO n_envs=N`` for each ``--sb3-envs`` N: Stable-Baselines3 PPO on the same update
   settings (``benchmarks/contenders.py``); needs ``pip install -e ".[bench]"``;
 - ``raw stepping xN``: gymnasium ``SyncVectorEnv`` of the same task with random actions, no
-  learning: the ceiling of stepping in one process.
+  learning: the ceiling of stepping in one process;
+- the floors of the recipe's two phases, each round: collection's, one collector worker's
+  share of the batch (``frames_per_batch / workers`` frames) at the raw stepping rate of one
+  worker's envs (``envs / workers``; the workers step side by side); the update's, the
+  ``benchmarks/update.py --json`` compiled step over ready minibatches, times the steps of an
+  iteration. The phases table sets each phase of the default variant against its floor.
 
 Contenders run in fresh processes, ``--repeats`` rounds, round ``i`` with seed ``i`` for all
 (a run's cost depends on its trajectory: MuJoCo's step costs more with the walker's contacts),
@@ -136,8 +141,8 @@ SETTINGS = {  # setting -> (the recipe's experiment, its training horizon, raw-s
 COMPILE_KEYS = ("step", "advantage", "policy", "loss")
 VARIANTS = {  # the recipe's compile keys set to true; the others false
     "eager": (),
-    "step": ("step", "advantage"),
-    "step+policy": ("step", "advantage", "policy"),
+    "step": ("step",),
+    "step+policy": ("step", "policy"),
     "loss+policy": ("loss", "policy"),
 }
 
@@ -165,12 +170,20 @@ def steady_state(frames: list[int], ends: list[float], warmup: int) -> tuple[flo
     return rate, t0 - f0 / rate
 
 
-def default_variant(experiment: str) -> str:
-    """The variant whose compile keys are the experiment's own."""
+def experiment_config(experiment: str):
+    """The recipe's config of ``experiment`` on this machine."""
     from hydra import compose, initialize_config_dir
 
+    from recipes.runs.cores import register_resolvers
+
+    register_resolvers()
     with initialize_config_dir(str(ROOT / "configs"), version_base="1.3"):
-        cfg = compose("config", overrides=[f"experiment={experiment}"])
+        return compose("config", overrides=[f"experiment={experiment}"])
+
+
+def default_variant(experiment: str) -> str:
+    """The variant whose compile keys are the experiment's own."""
+    cfg = experiment_config(experiment)
     on = tuple(key for key in COMPILE_KEYS if cfg.compile[key])
     return next((name for name, keys in VARIANTS.items() if set(keys) == set(on)), "+".join(on))
 
@@ -232,6 +245,14 @@ def contender(
         per = data["frames"] / len(ends)
         steady, warm = steady_state([round(per * (i + 1)) for i in range(len(ends))], ends, warmup)
     return Run(steady=steady, whole=whole, warmup=warm, elapsed=elapsed, peak=peak)
+
+
+def update_floor(setting: str, threads: int) -> dict[str, float]:
+    """``benchmarks/update.py --json``: the compiled step over ready minibatches and the
+    recipe loop, ms per update, in a fresh process."""
+    cmd = [sys.executable, "benchmarks/update.py", f"--setting={setting}", "--json",
+           "--updates=3", f"--threads={threads}"]  # fmt: skip
+    return json.loads(run_measured(cmd)[0].stdout.strip().splitlines()[-1])
 
 
 def paired_interval(
@@ -342,11 +363,12 @@ def rounds_tables(setting: str, runs: dict[str, list[Run]], default: str) -> lis
     if sb3:
         others.append((max(sb3, key=lambda n: statistics.median(steady[n])), " (the better SB3)"))
     others += [(n, " (the ceiling)") for n in runs if n.startswith("raw")]
+    ratios = ratio_rows(steady, ours, others) if ours in runs else []
     lines += [
         "",
         "| steady-state ratio | of medians | paired | 95 % interval of paired | per round |",
         "|---|---:|---:|---:|---|",
-        *ratio_rows(steady, ours, others),
+        *ratios,
         "",
         "| recipe: s per 2,048-frame iteration after warm-up (median) | collection "
         "| GAE | epochs | rest |",
@@ -359,10 +381,40 @@ def rounds_tables(setting: str, runs: dict[str, list[Run]], default: str) -> lis
                 f"| {name} | {ph['collect']:.3f} | {ph['advantage']:.3f} "
                 f"| {ph['update'] - ph['advantage']:.3f} | {ph['sync']:.3f} |"
             )
+    judged = ours if ours in runs else next((n for n in runs if n.startswith("recipe")), None)
+    if judged is not None and FLOORS.get(setting, {}).get("step"):
+        lines += floors_table(setting, judged, runs[judged])
     return lines
 
 
+def floors_table(setting: str, name: str, ours: list[Run]) -> list[str]:
+    """One variant's (the default's, when it ran) collection and epochs per iteration against
+    their floors."""
+    floors = FLOORS[setting]
+    collect = statistics.median(r.phases["collect"] for r in ours)
+    epochs = statistics.median(r.phases["update"] - r.phases["advantage"] for r in ours)
+    floor_collect = statistics.median(floors["collect"])
+    floor_epochs = statistics.median(floors["step"])
+    loop, step = statistics.median(floors["loop"]), statistics.median(floors["step"])
+    return [
+        "",
+        f"| {name}: s per iteration (median of rounds) | recipe | floor | ratio | target |",
+        "|---|---:|---:|---:|---:|",
+        f"| collection (both workers, with the scheduler) | {collect:.3f} | {floor_collect:.3f} "
+        f"| {collect / floor_collect:.2f} | ≤ 1.5 |",
+        f"| epochs (in the run) | {epochs:.3f} | {floor_epochs:.3f} "
+        f"| {epochs / floor_epochs:.2f} | ≤ 1.15 |",
+        f"| epochs (benchmarks/update.py's recipe loop) | {loop:.3f} | {step:.3f} "
+        f"| {loop / step:.2f} | ≤ 1.15 |",
+        "",
+        f"Floors: collection, one worker's {floors['frames']:,} frames at the raw stepping rate "
+        f"of its {floors['envs']} envs; epochs, the compiled step over ready minibatches "
+        f"(`benchmarks/update.py --json`), {floors['steps']} steps.",
+    ]
+
+
 STEAL: dict[tuple[str, str], list[float]] = {}
+FLOORS: dict[str, dict] = {}
 WHOLE_FRAMES: list[int] = [0]
 
 
@@ -370,8 +422,12 @@ def run_setting(setting: str, args, workdir: Path, has_sb3: bool) -> list[str]:
     """The rounds (and whole runs) of one setting; its report's lines."""
     experiment, horizon, raw_envs = SETTINGS[setting]
     default = default_variant(experiment)
+    cfg = experiment_config(experiment)
+    workers = int(cfg.collector.workers)
+    per_worker = int(cfg.collector.envs) // workers
     contenders = {}
-    for variant in dict.fromkeys([default, *args.variants]):
+    listed = args.variants if args.skip_default else [default, *args.variants]
+    for variant in dict.fromkeys(listed):
         keys = VARIANTS.get(variant, ())
         # every compile key set; a default that is no listed variant keeps the experiment's
         overrides = [f"compile.{k}={str(k in keys).lower()}" for k in COMPILE_KEYS]
@@ -394,6 +450,9 @@ def run_setting(setting: str, args, workdir: Path, has_sb3: bool) -> list[str]:
     contenders[f"raw stepping x{raw}"] = partial(contender, "raw", raw, horizon)
 
     runs: dict[str, list[Run]] = {name: [] for name in contenders}
+    frames_per_worker = int(cfg.collector.frames_per_batch) // workers
+    floors = FLOORS[setting] = {"collect": [], "step": [], "loop": [], "frames": frames_per_worker,
+                                "envs": per_worker}  # fmt: skip
     for i in range(args.repeats):
         order = list(contenders.items())
         for name, run in order if i % 2 == 0 else order[::-1]:
@@ -406,6 +465,14 @@ def run_setting(setting: str, args, workdir: Path, has_sb3: bool) -> list[str]:
                 f"steady, {result.whole:.0f} whole",
                 file=sys.stderr,
             )
+        # the round's floors: one worker's stepping, the compiled step
+        one_worker = contender("raw", per_worker, horizon, frames=args.frames // workers,
+                               workdir=workdir, seed=i)  # fmt: skip
+        floors["collect"].append(frames_per_worker / one_worker.steady)
+        both = update_floor(setting, int(cfg.threads.train))
+        floors["step"].append(both["step_ms"] / 1e3)
+        floors["loop"].append(both["loop_ms"] / 1e3)
+        floors["steps"] = both["steps"]
     whole = {}
     for name, run in contenders.items() if args.whole_frames else ():
         if not name.startswith("raw"):
@@ -423,11 +490,14 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--repeats", type=int, default=3, help="rounds (0: whole runs only)")
     parser.add_argument("--warmup", type=int, default=10, help="iterations before the steady state")
     parser.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS))
-    parser.add_argument("--sb3-envs", type=int, nargs="+", default=[1, 8])
+    parser.add_argument("--sb3-envs", type=int, nargs="*", default=[1, 8], help="none: no SB3")
     parser.add_argument("--raw-envs", type=int, default=None, help="default: the setting's")
     parser.add_argument("--whole-frames", type=int, default=0, help="also one run of N frames each")
     parser.add_argument("--device", default=None, help="also the default with device=DEVICE")
     parser.add_argument("--markdown", type=Path, default=None, help="also write the report here")
+    parser.add_argument(
+        "--skip-default", action="store_true", help="only the listed variants, not the default"
+    )
     parser.add_argument(
         "--gate-frames", type=int, default=20_000, help="frames of the policy-forward timing"
     )

@@ -14,7 +14,15 @@ Rows, each over ``--updates`` updates after one warm-up update (where a compile 
   compiled or the whole step compiled (as the recipe's keys do), timed per update;
 - ``arithmetic``: the same actor and critic networks' forward on the minibatch, a scalar of
   their outputs, ``backward()`` and the same Adam step: the matrix work of an update without
-  the loss's distributions, ratios, clipping and diagnostics (a floor, not a loss).
+  the loss's distributions, ratios, clipping and diagnostics (a floor, not a loss);
+- ``recipe loop``: the recipe's own epochs (``recipes.builders.update.train_epochs``: a
+  permutation per epoch, the loss's entries gathered once, the minibatches, the compiled step,
+  the loss check, the logged means) over a batch that carries every entry a collected batch
+  does, against ``compile.step`` over ready minibatches: the loop's cost beyond the step's
+  (the target: at most 1.15x).
+
+``--json`` prints one JSON line instead: the compiled step's and the recipe loop's ms per
+update (``benchmarks/throughput.py`` reads it).
 
 Prints milliseconds per update, median over updates, and the warm-up update's seconds.
 """
@@ -22,6 +30,7 @@ Prints milliseconds per update, median over updates, and the warm-up update's se
 from __future__ import annotations
 
 import argparse
+import json
 import statistics
 import time
 
@@ -30,8 +39,9 @@ from hydra import compose, initialize_config_dir
 from tensordict import TensorDict
 
 from recipes.builders.factories import make_loss, make_models, resolve_device
-from recipes.builders.update import make_optimizer, make_update
+from recipes.builders.update import make_optimizer, make_update, minibatch_keys, train_epochs
 from recipes.ppo_ue import CONFIGS
+from recipes.runs.guards import require_finite
 
 BATCH = 2048
 PARTS = ("forward", "zero_grad", "backward", "clip", "step")
@@ -62,6 +72,65 @@ def build(setting: str, device: torch.device, seed: int = 0):
         )
         batch["action_log_prob"] = actor.get_dist(batch.clone()).log_prob(batch["action"])
     return cfg, actor, critic, loss, batch
+
+
+def as_collected(batch: TensorDict) -> TensorDict:
+    """``batch`` with the other entries a collected batch holds (the ``next`` entries, the
+    gate's, the distribution's parameters, the collector's trajectory ids): what the recipe's
+    loop must leave behind when it gathers a minibatch."""
+    n = batch.numel()
+    full = batch.clone()
+    full["next"] = TensorDict(
+        {
+            "observation": batch["observation"].clone(),
+            "reward": torch.zeros(n, 1),
+            "done": torch.zeros(n, 1, dtype=torch.bool),
+            "terminated": torch.zeros(n, 1, dtype=torch.bool),
+            "truncated": torch.zeros(n, 1, dtype=torch.bool),
+            "episode_reward": torch.zeros(n, 1),
+            "step_count": torch.zeros(n, 1, dtype=torch.int64),
+            "state_value": torch.zeros(n, 1),
+        },
+        [n],
+    )
+    for key, value in {
+        "loc": batch["action"].clone(),
+        "scale": torch.ones_like(batch["action"]),
+        "state_value": torch.zeros(n, 1),
+        "ue_ratio": torch.zeros(n),
+        "ue_explore": torch.ones(n, dtype=torch.bool),
+        "ue_batch": torch.zeros(n, dtype=torch.int64),
+        ("collector", "traj_ids"): torch.zeros(n, dtype=torch.int64),
+        "step_count": torch.zeros(n, 1, dtype=torch.int64),
+        "episode_reward": torch.zeros(n, 1),
+        "done": torch.zeros(n, 1, dtype=torch.bool),
+        "terminated": torch.zeros(n, 1, dtype=torch.bool),
+        "truncated": torch.zeros(n, 1, dtype=torch.bool),
+    }.items():
+        full[key] = value.to(batch.device)
+    return full
+
+
+def recipe_loop(cfg, loss_module, step, batch):
+    """One update as the recipe runs it: ``train_epochs`` over the collected-like batch."""
+    keys = minibatch_keys(loss_module)
+    flat = as_collected(batch)
+
+    def update():
+        train_epochs(
+            step,
+            flat,
+            epochs=cfg.optim.epochs,
+            minibatch_size=cfg.optim.minibatch_size,
+            keys=keys,
+            check=require_finite_loss,
+        )
+
+    return update
+
+
+def require_finite_loss(loss: torch.Tensor) -> None:
+    require_finite(0, "loss", loss)
 
 
 def minibatches(cfg, batch):
@@ -132,16 +201,48 @@ def timed(step, batches, updates: int, sync) -> tuple[float, list[float]]:
     return warm, runs
 
 
+def compiled_step(args, device):
+    """``compile.step`` as the recipe builds it, with its config, loss and batch."""
+    cfg, actor, critic, loss, batch = build(args.setting, device)
+    optim = make_optimizer(loss.parameters(), lr=3e-4, eps=1e-5, tensor_lr=True)
+    clip_groups = [list(actor.parameters()), list(critic.parameters())]
+    step = torch.compile(make_update(loss, optim, clip_groups, cfg.optim.max_grad_norm))
+    return cfg, loss, step, batch
+
+
+def loop_against_step(args, device, sync) -> dict[str, float]:
+    """The recipe loop and the compiled step it calls, timed in the same process: ms per
+    update, median of ``--updates``, the step over ready minibatches."""
+    cfg, loss, step, batch = compiled_step(args, device)
+    batches = minibatches(cfg, batch)
+    loop = recipe_loop(cfg, loss, step, batch)
+    timed(step, batches, 1, sync)  # the compiles of both inputs' structures first
+    timed(lambda _: loop(), [None], 1, sync)
+    steps, loops = [], []
+    for _ in range(args.updates):  # alternating: a drifting machine favours neither
+        steps += timed(step, batches, 1, sync)[1]
+        loops += timed(lambda _: loop(), [None], 1, sync)[1]
+    return {
+        "steps": len(batches),
+        "step_ms": 1e3 * statistics.median(steps),
+        "loop_ms": 1e3 * statistics.median(loops),
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--setting", choices=["standard", "paper"], default="standard")
     parser.add_argument("--updates", type=int, default=5)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--json", action="store_true", help="only the loop against the step")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     device = resolve_device(args.device)
     sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
+    if args.json:
+        print(json.dumps(loop_against_step(args, device, sync)))
+        return
 
     cfg, actor, critic, loss, batch = build(args.setting, device)
     batches = minibatches(cfg, batch)
@@ -177,6 +278,13 @@ def main() -> None:
             step = torch.compile(step) if name == "compile.step" else step
         warm, times = timed(step, batches, args.updates, sync)
         print(f"| {name} | {blank} | {1e3 * statistics.median(times):.1f} | {warm:.1f} |")
+    both = loop_against_step(args, device, sync)
+    print(
+        f"| recipe loop (train_epochs) | {blank} | {both['loop_ms']:.1f} | |\n\n"
+        f"The recipe loop against its compiled step over ready minibatches, alternating in "
+        f"this process: {both['loop_ms']:.1f} ms against {both['step_ms']:.1f} ms "
+        f"({both['loop_ms'] / both['step_ms']:.2f}x; target <= 1.15x)."
+    )
 
 
 if __name__ == "__main__":

@@ -10,7 +10,8 @@ ROOT = Path(__file__).resolve().parents[1]
 def test_throughput_benchmark_produces_the_table(tmp_path):
     out = tmp_path / "perf.md"
     cmd = [sys.executable, "benchmarks/throughput.py", "--settings", "paper", "--frames", "2048",
-           "--repeats", "1", "--warmup", "1", "--variants", "step", "--raw-envs", "4",
+           "--repeats", "1", "--warmup", "1", "--variants", "eager", "--skip-default",
+           "--raw-envs", "4",
            "--sb3-envs", "8", "--gate-frames", "512", "--markdown", str(out)]  # fmt: skip
     proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -22,13 +23,25 @@ def test_throughput_benchmark_produces_the_table(tmp_path):
         and (cells := [c.strip() for c in line.split("|")[1:-1]])
         and len(cells) == 9
     }
-    # experiment=paper's default compiles the step and GAE; --variants step adds no other run
-    assert list(rows) == ["recipe step (default)"]
+    # --skip-default: the eager variant alone (experiment=paper's default compiles the step)
+    assert list(rows) == ["recipe eager"]
     for cells in rows.values():
         steady, whole, startup = (float(c.replace(",", "")) for c in (cells[1], cells[4], cells[5]))
         assert steady > 0 and whole > 0 and 0 < startup < 120
     assert "| raw stepping x4 |" in proc.stdout
-    assert "recipe step (default) / raw stepping x4 (the ceiling)" in proc.stdout
+    # the phases against their floors: one worker's raw stepping and the compiled step
+    phases = {
+        cells[0]: float(cells[3])
+        for line in proc.stdout.splitlines()
+        if line.startswith(("| collection", "| epochs"))
+        and (cells := [c.strip() for c in line.split("|")[1:-1]])
+    }
+    assert set(phases) == {
+        "collection (both workers, with the scheduler)",
+        "epochs (in the run)",
+        "epochs (benchmarks/update.py's recipe loop)",
+    }
+    assert all(ratio > 0 for ratio in phases.values())
     assert "95 % interval of paired" in proc.stdout and "per round" in proc.stdout
     assert "Policy forward per vector step" in proc.stdout and "UncertaintyGate" in proc.stdout
     assert "s per 2,048-frame iteration after warm-up" in proc.stdout
