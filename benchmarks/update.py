@@ -18,8 +18,8 @@ Rows, each over ``--updates`` updates after one warm-up update (where a compile 
 - ``recipe loop``: the recipe's own epochs (``recipes.builders.update.train_epochs``: a
   permutation per epoch, the loss's entries gathered once, the minibatches, the compiled step,
   the loss check, the logged means) over a batch that carries every entry a collected batch
-  does, against ``compile.step`` over ready minibatches: the loop's cost beyond the step's
-  (the target: at most 1.15x).
+  does, against the same compiled step over the loop's own minibatches made beforehand: the
+  loop's cost beyond the step's (the target: at most 1.15x).
 
 ``--json`` prints one JSON line instead: the compiled step's and the recipe loop's ms per
 update (``benchmarks/throughput.py`` reads it).
@@ -39,7 +39,13 @@ from hydra import compose, initialize_config_dir
 from tensordict import TensorDict
 
 from recipes.builders.factories import make_loss, make_models, resolve_device
-from recipes.builders.update import make_optimizer, make_update, minibatch_keys, train_epochs
+from recipes.builders.update import (
+    make_optimizer,
+    make_update,
+    minibatch_keys,
+    train_epochs,
+)
+from recipes.builders.update import minibatches as minibatches_of
 from recipes.ppo_ue import CONFIGS
 from recipes.runs.guards import require_finite
 
@@ -211,19 +217,26 @@ def compiled_step(args, device):
 
 
 def loop_against_step(args, device, sync) -> dict[str, float]:
-    """The recipe loop and the compiled step it calls, timed in the same process: ms per
-    update, median of ``--updates``, the step over ready minibatches."""
+    """The recipe loop and the compiled step it calls, timed in the same process, alternating:
+    ms per update, median of ``--updates``. The step runs over the minibatches the loop would
+    take, made beforehand (the same entries and structure, so the same compiled graph)."""
     cfg, loss, step, batch = compiled_step(args, device)
-    batches = minibatches(cfg, batch)
+    keys = minibatch_keys(loss)
+    collected = as_collected(batch)
+    ready = [
+        minibatch
+        for _ in range(cfg.optim.epochs)
+        for minibatch in minibatches_of(collected, cfg.optim.minibatch_size, keys)
+    ]
     loop = recipe_loop(cfg, loss, step, batch)
-    timed(step, batches, 1, sync)  # the compiles of both inputs' structures first
+    timed(step, ready, 1, sync)  # the compile first
     timed(lambda _: loop(), [None], 1, sync)
     steps, loops = [], []
     for _ in range(args.updates):  # alternating: a drifting machine favours neither
-        steps += timed(step, batches, 1, sync)[1]
+        steps += timed(step, ready, 1, sync)[1]
         loops += timed(lambda _: loop(), [None], 1, sync)[1]
     return {
-        "steps": len(batches),
+        "steps": len(ready),
         "step_ms": 1e3 * statistics.median(steps),
         "loop_ms": 1e3 * statistics.median(loops),
     }

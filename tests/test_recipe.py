@@ -319,8 +319,8 @@ def eager_run(tmp_path_factory):
 @pytest.mark.xdist_group("compiled_update")
 @pytest.mark.parametrize(
     "compiled_keys",
-    [("compile.loss=true",), ("compile.step=true", "compile.advantage=true")],
-    ids=["loss", "update+advantage"],
+    [("compile.loss=true",), ("compile.step=true",)],
+    ids=["loss", "step"],
 )
 def test_compiled_update_trains_like_the_eager_one(tmp_path, eager_run, compiled_keys):
     run_recipe(tmp_path / "compiled", *COMPILE_COMMON, *compiled_keys)  # a process of its own

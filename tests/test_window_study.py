@@ -37,7 +37,9 @@ def test_a_window_that_steadies_pu_is_found_to_remove_the_alternation(tmp_path):
         write_run(runs / f"u0.96_w4_seed{seed}", 0.96, seed, steady, 3000 + seed, window=4)
     write_run(runs / "u0.96_w4_seed9", 0.96, 9, [1.0] * 3, 1)  # unfinished: not counted
     (runs / "u0.96_w4_seed9" / "config.yaml").write_text(
-        (runs / "u0.96_w4_seed9" / "config.yaml").read_text().replace("total_frames: 768", "total_frames: 99999")
+        (runs / "u0.96_w4_seed9" / "config.yaml")
+        .read_text()
+        .replace("total_frames: 768", "total_frames: 99999")
     )
     path = window_study.write_study(runs, base, tmp_path / "out", seeds=5)
     text = path.read_text()
