@@ -22,8 +22,9 @@ minibatches; ``experiment=paper``: 80 full-batch epochs) the contenders are
 - the floors of the recipe's two phases, each round: collection's, one collector worker's
   share of the batch (``frames_per_batch / workers`` frames) at the raw stepping rate of one
   worker's envs (``envs / workers``; the workers step side by side); the update's, the
-  ``benchmarks/update.py --json`` compiled step over ready minibatches, times the steps of an
-  iteration. The phases table sets each phase of the default variant against its floor.
+  ``benchmarks/update.py --json`` compiled step (``--floor-step eager``: the eager one) over
+  ready minibatches, times the steps of an iteration. The phases table sets each phase of the
+  default variant against its floor.
 
 Contenders run in fresh processes, ``--repeats`` rounds, round ``i`` with seed ``i`` for all
 (a run's cost depends on its trajectory: MuJoCo's step costs more with the walker's contacts),
@@ -247,11 +248,11 @@ def contender(
     return Run(steady=steady, whole=whole, warmup=warm, elapsed=elapsed, peak=peak)
 
 
-def update_floor(setting: str, threads: int) -> dict[str, float]:
-    """``benchmarks/update.py --json``: the compiled step over ready minibatches and the
-    recipe loop, ms per update, in a fresh process."""
+def update_floor(setting: str, threads: int, step: str = "compiled") -> dict[str, float]:
+    """``benchmarks/update.py --json``: the step (compiled, or ``eager``) over ready
+    minibatches and the recipe loop, ms per update, in a fresh process."""
     cmd = [sys.executable, "benchmarks/update.py", f"--setting={setting}", "--json",
-           "--updates=3", f"--threads={threads}"]  # fmt: skip
+           "--updates=3", f"--threads={threads}", *(["--eager"] if step == "eager" else [])]  # fmt: skip
     return json.loads(run_measured(cmd)[0].stdout.strip().splitlines()[-1])
 
 
@@ -408,13 +409,14 @@ def floors_table(setting: str, name: str, ours: list[Run]) -> list[str]:
         f"| {loop / step:.2f} | ≤ 1.15 |",
         "",
         f"Floors: collection, one worker's {floors['frames']:,} frames at the raw stepping rate "
-        f"of its {floors['envs']} envs; epochs, the compiled step over ready minibatches "
+        f"of its {floors['envs']} envs; epochs, the {FLOOR_STEP[0]} step over ready minibatches "
         f"(`benchmarks/update.py --json`), {floors['steps']} steps.",
     ]
 
 
 STEAL: dict[tuple[str, str], list[float]] = {}
 FLOORS: dict[str, dict] = {}
+FLOOR_STEP: list[str] = ["compiled"]
 WHOLE_FRAMES: list[int] = [0]
 
 
@@ -469,7 +471,7 @@ def run_setting(setting: str, args, workdir: Path, has_sb3: bool) -> list[str]:
         one_worker = contender("raw", per_worker, horizon, frames=args.frames // workers,
                                workdir=workdir, seed=i)  # fmt: skip
         floors["collect"].append(frames_per_worker / one_worker.steady)
-        both = update_floor(setting, int(cfg.threads.train))
+        both = update_floor(setting, int(cfg.threads.train), args.floor_step)
         floors["step"].append(both["step_ms"] / 1e3)
         floors["loop"].append(both["loop_ms"] / 1e3)
         floors["steps"] = both["steps"]
@@ -499,6 +501,10 @@ def main(argv: list[str] | None = None) -> None:
         "--skip-default", action="store_true", help="only the listed variants, not the default"
     )
     parser.add_argument(
+        "--floor-step", choices=["compiled", "eager"], default="compiled",
+        help="the update floor's step (eager: a machine without a C++ compiler)",
+    )  # fmt: skip
+    parser.add_argument(
         "--gate-frames", type=int, default=20_000, help="frames of the policy-forward timing"
     )
     args = parser.parse_args(argv)
@@ -506,6 +512,7 @@ def main(argv: list[str] | None = None) -> None:
         parser.error("--repeats must be >= 1, or 0 with --whole-frames N (the whole runs alone)")
     has_sb3 = importlib.util.find_spec("stable_baselines3") is not None
     WHOLE_FRAMES[0] = args.whole_frames
+    FLOOR_STEP[0] = args.floor_step
 
     out = []
     with tempfile.TemporaryDirectory() as workdir:

@@ -22,7 +22,7 @@ Rows, each over ``--updates`` updates after one warm-up update (where a compile 
   loop's cost beyond the step's (the target: at most 1.15x).
 
 ``--json`` prints one JSON line instead: the compiled step's and the recipe loop's ms per
-update (``benchmarks/throughput.py`` reads it).
+update (``benchmarks/throughput.py`` reads it); ``--eager`` makes that step the eager one.
 
 Prints milliseconds per update, median over updates, and the warm-up update's seconds.
 """
@@ -208,12 +208,13 @@ def timed(step, batches, updates: int, sync) -> tuple[float, list[float]]:
 
 
 def compiled_step(args, device):
-    """``compile.step`` as the recipe builds it, with its config, loss and batch."""
+    """``compile.step`` as the recipe builds it (eager with ``--eager``: a machine without a C++
+    compiler), with its config, loss and batch."""
     cfg, actor, critic, loss, batch = build(args.setting, device)
-    optim = make_optimizer(loss.parameters(), lr=3e-4, eps=1e-5, tensor_lr=True)
+    optim = make_optimizer(loss.parameters(), lr=3e-4, eps=1e-5, tensor_lr=not args.eager)
     clip_groups = [list(actor.parameters()), list(critic.parameters())]
-    step = torch.compile(make_update(loss, optim, clip_groups, cfg.optim.max_grad_norm))
-    return cfg, loss, step, batch
+    step = make_update(loss, optim, clip_groups, cfg.optim.max_grad_norm)
+    return cfg, loss, step if args.eager else torch.compile(step), batch
 
 
 def loop_against_step(args, device, sync) -> dict[str, float]:
@@ -249,6 +250,7 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--json", action="store_true", help="only the loop against the step")
+    parser.add_argument("--eager", action="store_true", help="--json with the eager step")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     device = resolve_device(args.device)

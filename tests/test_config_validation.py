@@ -121,5 +121,5 @@ def test_compiling_without_a_cpp_compiler_is_refused_naming_the_keys(monkeypatch
     assert str(err.value) == (
         "config error: compile.step=True is invalid: needs a C++ compiler for torch.compile on "
         "the CPU (none found: install g++ or set CXX), or pass compile.step=false "
-        "compile.advantage=false compile.policy=false"
+        "compile.policy=false"
     )
