@@ -55,6 +55,7 @@ def test_a_window_that_steadies_pu_is_found_to_remove_the_alternation(tmp_path):
     paper = table[table.group == "U = 0.96, window 1"]
     assert paper.lag1_autocorrelation.to_numpy() == pytest.approx(-1.0)
     assert "| U = 0.96, window 1 | 5 | -1.00 [-1.00, -1.00] |" in text
+    assert "| alternating |" in text
     row = next(line for line in text.splitlines() if line.startswith("| U = 0.96, window 4 | 5 |"))
     assert row.endswith("| removed |") or "undecided" in row  # independent noise: near 0
     assert "the alternation is **reduced**" in text

@@ -12,8 +12,9 @@ run's ``config.yaml`` (1 where it has none); one task. Per group, from the compl
 - **dynamics** (the second half of each run, as ``threshold_dynamics.py`` computes them): PU's
   lag-1 autocorrelation and the share of batches with |PU − U| ≤ ``--band``, the mean over seeds
   with a 95 % bootstrap interval. The alternation counts as removed when the interval of the
-  mean autocorrelation lies inside ±``--near-zero``, and as reduced when the interval of its
-  difference to window 1 lies above 0;
+  mean autocorrelation lies inside ±``--near-zero``, as alternating when it lies below 0, as
+  persistent when above 0 (PU then drifts over batches instead of swinging), and as reduced
+  when the interval of its difference to window 1 lies above 0;
 - **return**: the final test return's IQM with a 95 % bootstrap interval, and the probability
   of improvement of each windowed group over window 1 and over PPO (U = 1) with its interval
   and the exact rank test (verdicts as in ``report.py``: both must agree at 95 %).
@@ -93,7 +94,8 @@ def dynamics_lines(table: pd.DataFrame, band: float, near_zero: float) -> list[s
         "",
         f"Per run, its second half: PU's lag-1 autocorrelation and the share of batches with "
         f"|PU − U| ≤ {band:g}. Mean over seeds [95 % bootstrap interval]. *Removed*: the "
-        f"interval of the mean autocorrelation lies inside ±{near_zero:g}; the difference to "
+        f"interval of the mean autocorrelation lies inside ±{near_zero:g}, *alternating*: below "
+        "0, *persistent*: above 0 (PU drifts over batches); the difference to "
         "window 1 is the windowed group's mean less window 1's, with a stratified bootstrap "
         "interval.",
         "",
@@ -111,7 +113,9 @@ def dynamics_lines(table: pd.DataFrame, band: float, near_zero: float) -> list[s
         elif -near_zero < low and high < near_zero:
             verdict = "removed"
         elif high < 0:
-            verdict = "present"
+            verdict = "alternating"
+        elif low > 0:
+            verdict = "persistent (PU drifts over batches)"
         else:
             verdict = "undecided at 95 %"
         lines.append(
