@@ -190,3 +190,34 @@ def test_the_loops_records_are_one_piece_of_code():
     assert records.test_row(0, torch.tensor([1.0]), 8)["test_return_std"] == 0.0
     columns = records.gate_columns(None)
     assert list(columns) == list(records.GATE_COLUMNS) and all(v != v for v in columns.values())
+
+
+def test_a_trainer_run_killed_with_sigkill_resumes_from_its_checkpoint(tmp_path):
+    # TorchRL's trainer saves every 512 frames; killed (no handler, no cleanup) once it has,
+    # the run resumes at its own U with one test row per 256 frames, none twice
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    run = tmp_path / "run"
+    own = ("trainer.total_frames=2560", "trainer.uncertainty=0.9",
+           "trainer.save_trainer_interval=512")  # fmt: skip
+    cmd = [sys.executable, str(TRAINER), *TRAINER_TINY, f"hydra.run.dir={run}", *own]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 240
+        while time.monotonic() < deadline and proc.poll() is None:
+            if (run / "trainer.pt").exists() and len(read_csv(run / "test.csv")) >= 3:
+                break
+            time.sleep(0.05)
+        assert proc.poll() is None, "the run ended before it could be killed"
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    done = trainer_here(run, "resume=true", "trainer.total_frames=2560")
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert OmegaConf.load(run / "config.yaml").trainer.uncertainty == 0.9
+    assert [int(r["frames"]) for r in read_csv(run / "test.csv")] == [256 * i for i in range(1, 11)]
+    starts = read_csv(run / "provenance.csv")
+    assert len(starts) == 2 and int(starts[1]["frames"]) > 0  # resumed, not restarted
