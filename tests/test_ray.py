@@ -66,6 +66,17 @@ def ray_cluster():
         shutil.rmtree(temp_dir, ignore_errors=True)
 
 
+def ready(collector) -> None:
+    """Waits for the remote collectors to be built, then forms the weight sync.
+
+    ``set_seed`` returns once every remote collector has answered (a Ray actor answers after
+    its construction), so the weight sync's first ``update_policy_weights_()``, whose gloo group
+    TorchRL forms within a fixed 60 s, runs while the actors are idle instead of while they
+    still import and build their envs (on a loaded machine that took longer than 60 s)."""
+    collector.set_seed(0)
+    collector.update_policy_weights_()
+
+
 def test_ray_backend_runs_ppo_ue_exactly_when_synchronous_and_never_yields_a_stale_batch(
     ray_cluster,
 ):
@@ -84,20 +95,20 @@ def test_ray_backend_runs_ppo_ue_exactly_when_synchronous_and_never_yields_a_sta
         gate = pendulum_gate()
         sched = ThresholdScheduler(gate, uncertainty=float(U))
         collector = Collector(two, gate, backend="ray", sync=True, postproc=sched, **kwargs)
-        collector.update_policy_weights_()  # the weight sync set up before the first batch
+        ready(collector)
         collect_and_check(collector, gate, sched)
         # TorchRL's RayCollector itself, built directly, synchronous
         gate = pendulum_gate()
         sched = ThresholdScheduler(gate, uncertainty=float(U))
         collector = RayCollector([make_pendulum_env], gate, sync=True, postproc=sched, **kwargs)
-        collector.update_policy_weights_()
+        ready(collector)
         collect_and_check(collector, gate, sched)
         # asynchronous (Ray's default): the postproc runs on the driver, uncopied; a batch
         # gated by an earlier state is refused when it arrives
         gate = pendulum_gate()
         sched = ThresholdScheduler(gate, uncertainty=float(U))
         collector = Collector([make_pendulum_env], gate, backend="ray", postproc=sched, **kwargs)
-        collector.update_policy_weights_()
+        ready(collector)
         for k, data in enumerate(run_until_refused(collector, gate)):
             assert int(data["ue_batch"].min()) == int(data["ue_batch"].max()) == k
     finally:
