@@ -117,3 +117,20 @@ def read_csv(path: Path) -> list[dict[str, str]]:
 @pytest.fixture(scope="session")
 def recipe_module():
     return load_recipe_module()
+
+
+def kill_when(cmd: list[str], ready, timeout: float = 240.0) -> None:
+    """Runs ``cmd`` and kills it with SIGKILL (no handler, no cleanup) as soon as ``ready()``
+    holds; fails if the process ended first."""
+    import signal
+    import time
+
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and proc.poll() is None and not ready():
+            time.sleep(0.05)
+        assert proc.poll() is None, "the run ended before it could be killed"
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()

@@ -195,26 +195,15 @@ def test_the_loops_records_are_one_piece_of_code():
 def test_a_trainer_run_killed_with_sigkill_resumes_from_its_checkpoint(tmp_path):
     # TorchRL's trainer saves every 512 frames; killed (no handler, no cleanup) once it has,
     # the run resumes at its own U with one test row per 256 frames, none twice
-    import signal
-    import subprocess
     import sys
-    import time
+
+    from tests.recipe_helpers import kill_when
 
     run = tmp_path / "run"
     own = ("trainer.total_frames=2560", "trainer.uncertainty=0.9",
            "trainer.save_trainer_interval=512")  # fmt: skip
     cmd = [sys.executable, str(TRAINER), *TRAINER_TINY, f"hydra.run.dir={run}", *own]
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    try:
-        deadline = time.monotonic() + 240
-        while time.monotonic() < deadline and proc.poll() is None:
-            if (run / "trainer.pt").exists() and len(read_csv(run / "test.csv")) >= 3:
-                break
-            time.sleep(0.05)
-        assert proc.poll() is None, "the run ended before it could be killed"
-    finally:
-        proc.send_signal(signal.SIGKILL)
-        proc.wait()
+    kill_when(cmd, lambda: (run / "trainer.pt").exists() and len(read_csv(run / "test.csv")) >= 3)
     done = trainer_here(run, "resume=true", "trainer.total_frames=2560")
     assert done.returncode == 0, done.stderr[-3000:]
     assert OmegaConf.load(run / "config.yaml").trainer.uncertainty == 0.9

@@ -207,24 +207,16 @@ def test_the_run_ends_with_the_shared_lines_and_each_command_works(tmp_path, cap
 def test_a_run_killed_with_sigkill_resumes_as_it_was_configured(tmp_path):
     # killed (no handler, no cleanup) once a batch is logged and checkpointed, then resumed
     # without repeating its U: the rows are contiguous and every one at the run's own U
-    import signal
     import sys
-    import time
+
+    from tests.recipe_helpers import kill_when
 
     run = tmp_path / "run"
     cmd = [sys.executable, str(MAPPO), f"hydra.run.dir={run}", *TINY, "ue.uncertainty=0.99",
            "collector.total_frames=6000"]  # fmt: skip
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    try:
-        deadline = time.monotonic() + 240
-        while time.monotonic() < deadline and proc.poll() is None:
-            if (run / "checkpoint.pt").exists() and len(read_csv(run / "metrics.csv")) >= 2:
-                break
-            time.sleep(0.05)
-        assert proc.poll() is None, "the run ended before it could be killed"
-    finally:
-        proc.send_signal(signal.SIGKILL)
-        proc.wait()
+    kill_when(
+        cmd, lambda: (run / "checkpoint.pt").exists() and len(read_csv(run / "metrics.csv")) >= 2
+    )
     done = mappo_here(run, "resume=true", "collector.total_frames=6000")
     assert done.returncode == 0, done.stderr[-3000:]
     metrics = read_csv(run / "metrics.csv")
