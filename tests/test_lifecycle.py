@@ -121,6 +121,18 @@ def test_a_refused_config_leaves_no_directory_behind(tmp_path, monkeypatch):
     assert list(tmp_path.iterdir()) == []  # no outputs/<env>/ either
 
 
+def refuses_each_leaving_every_byte(start, run: Path, refusals) -> None:
+    """``start(run, *overrides)`` of any app, for each ``(overrides, message)``: exit 2, one
+    stderr line holding ``message``, and every byte of the run as it was."""
+    before = digest(run)
+    for overrides, message in refusals:
+        done = start(run, *overrides)
+        assert done.returncode == 2, overrides
+        (line,) = done.stderr.strip().splitlines()
+        assert message in line
+        assert digest(run) == before
+
+
 def refuses_a_second_writer_and_a_corrupt_checkpoint(start, run: Path, checkpoint: str) -> None:
     """``start(run, "resume=true")`` of any app: refused in one line with no byte changed while
     another process holds the run's lock, and with its checkpoint corrupted (then restored)."""
@@ -156,18 +168,12 @@ def test_the_trainer_app_refuses_without_a_trace_and_resumes_as_configured(tmp_p
     done = trainer_here(run, "trainer.total_frames=512", "trainer.uncertainty=0.9")
     assert done.returncode == 0, done.stderr[-3000:]
     assert not (run / ".hydra").exists() and (run / "config.yaml").is_file()
-    before = digest(run)
     refusals = [
         ([], "already holds a run; pass resume=true"),
         (["frames_per_batch=0"], "frames_per_batch=0 is invalid"),
         (["resume=true", "trainer.uncertainty=1.0"], "trainer.uncertainty=1.0 is invalid: 0.9"),
     ]
-    for overrides, message in refusals:
-        done = trainer_here(run, *overrides)
-        assert done.returncode == 2, overrides
-        (line,) = done.stderr.strip().splitlines()
-        assert message in line
-        assert digest(run) == before
+    refuses_each_leaving_every_byte(trainer_here, run, refusals)
     refuses_a_second_writer_and_a_corrupt_checkpoint(trainer_here, run, "trainer.pt")
     # the resume: its own U, the frames go on from the checkpoint
     done = trainer_here(run, "resume=true", "trainer.total_frames=768")

@@ -131,20 +131,17 @@ def test_a_run_resumes_from_its_checkpoint_with_contiguous_iterations(mappo_run,
 
 
 def test_a_resume_keeps_the_runs_u_and_a_refused_start_changes_nothing(tmp_path):
-    from tests.test_lifecycle import digest, refuses_a_second_writer_and_a_corrupt_checkpoint
+    from tests.test_lifecycle import (
+        refuses_a_second_writer_and_a_corrupt_checkpoint,
+        refuses_each_leaving_every_byte,
+    )
 
     run = trained(tmp_path / "run", "ue.uncertainty=0.99", "collector.total_frames=1200")
-    before = digest(run)
-    for overrides, message in [
+    refuses_each_leaving_every_byte(mappo_here, run, [
         (["resume=true", "ue.uncertainty=0.9"], "ue.uncertainty=0.9 is invalid: 0.99, as the run"),
         (["resume=true", "optim.lr=-1"], "optim.lr=-1 is invalid"),
         ([], "already holds a run; pass resume=true"),
-    ]:
-        done = mappo_here(run, *overrides)
-        assert done.returncode == 2, overrides
-        (line,) = done.stderr.strip().splitlines()
-        assert message in line
-        assert digest(run) == before
+    ])  # fmt: skip
     refuses_a_second_writer_and_a_corrupt_checkpoint(mappo_here, run, "checkpoint.pt")
     done = mappo_here(run, "resume=true")  # TINY's 1,800 frames: the budget may grow
     assert done.returncode == 0, done.stderr[-3000:]

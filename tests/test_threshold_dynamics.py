@@ -7,18 +7,30 @@ import pytest
 from recipes.analysis import threshold_dynamics as dynamics
 
 
-def write_run(run_dir, u: float, seed: int, pu: list[float]) -> None:
+def write_run(
+    run_dir,
+    u: float,
+    seed: int,
+    pu: list[float],
+    final: float = 1.0,
+    window: int | None = None,
+    env: str = "Hopper-v5",
+) -> None:
+    """A complete run's files as the recipe writes them: ``pu`` per iteration, one final test
+    returning ``final`` (``window``: the run's ``ue.window``, absent when None)."""
     run_dir.mkdir(parents=True)
     frames = [256 * (i + 1) for i in range(len(pu))]
+    ue = f"{{uncertainty: {u}" + (f", window: {window}}}" if window else "}")
     (run_dir / "config.yaml").write_text(
-        f"seed: {seed}\nue: {{uncertainty: {u}}}\nenv: {{name: Hopper-v5}}\n"
+        f"seed: {seed}\nue: {ue}\nenv: {{name: {env}}}\n"
         f"collector: {{total_frames: {frames[-1]}}}\neval: {{max_steps: 64}}\n"
     )
     rows = ["iteration,frames,posterior_uncertainty"]
     rows += [f"{i + 1},{f},{p}" for i, (f, p) in enumerate(zip(frames, pu))]
     (run_dir / "metrics.csv").write_text("\n".join(rows) + "\n")
     (run_dir / "test.csv").write_text(
-        f"frames,test_return_mean,test_return_std,test_episodes,horizon\n{frames[-1]},1,0,2,64\n"
+        "frames,test_return_mean,test_return_std,test_episodes,horizon\n"
+        f"{frames[-1]},{final},0,2,64\n"
     )
 
 

@@ -6,23 +6,11 @@ import numpy as np
 import pytest
 
 from recipes.analysis import window_study
+from tests.test_threshold_dynamics import write_run as threshold_dynamics_run
 
 
 def write_run(run_dir, u: float, seed: int, pu: list[float], final: float, window=None) -> None:
-    run_dir.mkdir(parents=True)
-    frames = [256 * (i + 1) for i in range(len(pu))]
-    ue = f"{{uncertainty: {u}" + (f", window: {window}}}" if window else "}")
-    (run_dir / "config.yaml").write_text(
-        f"seed: {seed}\nue: {ue}\nenv: {{name: Walker2d-v5}}\n"
-        f"collector: {{total_frames: {frames[-1]}}}\neval: {{max_steps: 64}}\n"
-    )
-    rows = ["iteration,frames,posterior_uncertainty"]
-    rows += [f"{i + 1},{f},{p}" for i, (f, p) in enumerate(zip(frames, pu))]
-    (run_dir / "metrics.csv").write_text("\n".join(rows) + "\n")
-    (run_dir / "test.csv").write_text(
-        "frames,test_return_mean,test_return_std,test_episodes,horizon\n"
-        f"{frames[-1]},{final},0,2,64\n"
-    )
+    threshold_dynamics_run(run_dir, u, seed, pu, final, window, env="Walker2d-v5")
 
 
 def test_a_window_that_steadies_pu_is_found_to_remove_the_alternation(tmp_path):
