@@ -409,14 +409,13 @@ def floors_table(setting: str, name: str, ours: list[Run]) -> list[str]:
         f"| {loop / step:.2f} | ≤ 1.15 |",
         "",
         f"Floors: collection, one worker's {floors['frames']:,} frames at the raw stepping rate "
-        f"of its {floors['envs']} envs; epochs, the {FLOOR_STEP[0]} step over ready minibatches "
+        f"of its {floors['envs']} envs; epochs, the {floors['step_kind']} step over ready minibatches "
         f"(`benchmarks/update.py --json`), {floors['steps']} steps.",
     ]
 
 
 STEAL: dict[tuple[str, str], list[float]] = {}
 FLOORS: dict[str, dict] = {}
-FLOOR_STEP: list[str] = ["compiled"]
 WHOLE_FRAMES: list[int] = [0]
 
 
@@ -454,7 +453,7 @@ def run_setting(setting: str, args, workdir: Path, has_sb3: bool) -> list[str]:
     runs: dict[str, list[Run]] = {name: [] for name in contenders}
     frames_per_worker = int(cfg.collector.frames_per_batch) // workers
     floors = FLOORS[setting] = {"collect": [], "step": [], "loop": [], "frames": frames_per_worker,
-                                "envs": per_worker}  # fmt: skip
+                                "envs": per_worker, "step_kind": args.floor_step}  # fmt: skip
     for i in range(args.repeats):
         order = list(contenders.items())
         for name, run in order if i % 2 == 0 else order[::-1]:
@@ -512,7 +511,6 @@ def main(argv: list[str] | None = None) -> None:
         parser.error("--repeats must be >= 1, or 0 with --whole-frames N (the whole runs alone)")
     has_sb3 = importlib.util.find_spec("stable_baselines3") is not None
     WHOLE_FRAMES[0] = args.whole_frames
-    FLOOR_STEP[0] = args.floor_step
 
     out = []
     with tempfile.TemporaryDirectory() as workdir:

@@ -34,6 +34,7 @@ class Run:
     task: str = ""  # the task folder of a several-task sweep ("" for one task)
     env: str = ""  # the run's env.name
     horizon: int = 2048  # the run's test horizon (eval.max_steps)
+    window: int = 1  # the run's ue.window (1, the paper's rule, for a run saved before it)
     frames: int = 0
     metrics: pd.DataFrame | None = None
     tests: pd.DataFrame | None = None
@@ -62,6 +63,7 @@ def discover(sweep_dir: Path, horizon: int | None = None) -> list[Run]:
             task=path.parent.name if path.parent != sweep_dir else "",
             env=str(OmegaConf.select(cfg, "env.name", default="")),
             horizon=int(horizon or OmegaConf.select(cfg, "eval.max_steps", default=2048)),
+            window=int(OmegaConf.select(cfg, "ue.window", default=1)),
         )
         if (path / "metrics.csv").exists() and (path / "metrics.csv").stat().st_size:
             run.metrics = pd.read_csv(path / "metrics.csv")

@@ -6,8 +6,8 @@ test return, against the paper's rule (window 1) and against PPO?
     python recipes/analysis/window_study.py results/window-walker2d/runs \\
         --baseline results/mujoco-v5/runs/walker2d --out results/window-walker2d
 
-The runs under ``RUNS`` and ``--baseline`` are grouped by (U, window), the window read from each
-run's ``config.yaml`` (1 where it has none); one task. Per group, from the complete runs:
+The runs under ``RUNS`` and ``--baseline`` are grouped by (U, window), the window from each run's
+``config.yaml`` (1 where it has none: ``sweep_runs.discover``); one task. Per group, from the complete runs:
 
 - **dynamics** (the second half of each run, as ``threshold_dynamics.py`` computes them): PU's
   lag-1 autocorrelation and the share of batches with |PU − U| ≤ ``--band``, the mean over seeds
@@ -34,19 +34,12 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
-from omegaconf import OmegaConf  # noqa: E402
 
 from recipes.analysis import stats  # noqa: E402
 from recipes.analysis.sweep_runs import Run, discover, final_test, save_figure  # noqa: E402
 from recipes.analysis.threshold_dynamics import BAND, TRACE, run_dynamics  # noqa: E402
 
 NEAR_ZERO = 0.1  # |mean lag-1 autocorrelation| the alternation counts as removed within
-
-
-def window_of(run: Run) -> int:
-    """The run's ``ue.window`` (1, the paper's rule, for a run saved before the option)."""
-    cfg = OmegaConf.load(run.path / "config.yaml")
-    return int(OmegaConf.select(cfg, "ue.window", default=1))
 
 
 def group_name(u: float, window: int) -> str:
@@ -59,11 +52,10 @@ def per_run(runs: list[Run], band: float) -> pd.DataFrame:
     for run in runs:
         if run.status != "complete":
             continue
-        window = window_of(run)
         row = {
-            "group": group_name(run.uncertainty, window),
+            "group": group_name(run.uncertainty, run.window),
             "U": run.uncertainty,
-            "window": window,
+            "window": run.window,
             "seed": run.seed,
             "final_test_return": final_test(run, run.horizon),
             "path": str(run.path),
