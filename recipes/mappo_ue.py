@@ -31,7 +31,6 @@ from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
 from torchrl.envs import Compose
 from torchrl.objectives import ClipPPOLoss, ValueEstimators
-from tqdm import tqdm
 
 from recipes.builders.agent_dones import AgentDones
 from recipes.builders.vmas_factories import episode_returns, make_env, make_models
@@ -39,13 +38,13 @@ from recipes.checks.mappo_ue_config import validate_mappo
 from recipes.evaluation.seeds import first_test_seed
 from recipes.evaluation.vmas_episodes import TestEpisodes
 from recipes.runs import lifecycle, records
-from recipes.runs.ending import fail, next_commands, sweep_job
+from recipes.runs.ending import next_commands, sweep_job
 from recipes.runs.files import (
     CSVTable,
     save_checkpoint,
     set_rng_state,
 )
-from recipes.runs.guards import NonFiniteError, require_finite
+from recipes.runs.guards import require_finite
 from recipes.runs.quiet import silence_known_noise
 from torchrl_ue import ThresholdScheduler, UncertaintyGate
 
@@ -92,11 +91,11 @@ def _train(begun: lifecycle.RunStart) -> None:
     torch.set_num_threads(int(cfg.threads))
     torch.manual_seed(cfg.seed)
     batch_size = int(cfg.collector.frames_per_batch)
-    frames, iteration, wall_before, next_eval, next_ckpt = records.counters(
-        state, cfg.eval.interval, cfg.checkpoint.interval
-    )
+    total = int(cfg.collector.total_frames)
+    progress = records.Progress(state, total, cfg.eval.interval, cfg.checkpoint.interval)
     num_envs = batch_size // int(cfg.env.max_steps)
-    env = make_env(cfg.env, num_envs, seed=cfg.seed + iteration)  # a resume: other env seeds
+    # a resume: other env seeds
+    env = make_env(cfg.env, num_envs, seed=cfg.seed + progress.iteration)
 
     # ---- models, gate, loss -------------------------------------------------------------
     actor, critic = make_models(cfg, env)
@@ -151,54 +150,34 @@ def _train(begun: lifecycle.RunStart) -> None:
 
     def postproc(batch):
         """Stop at a non-finite value before the update, then ``expand_and_schedule``."""
-        require_finite(iteration + 1, "observations", batch["agents", "observation"])
-        require_finite(iteration + 1, "rewards", batch.get(("next", *env.reward_key)))
+        step = progress.iteration + 1
+        require_finite(step, "observations", batch["agents", "observation"])
+        require_finite(step, "rewards", batch.get(("next", *env.reward_key)))
         if gate is not None:
-            require_finite(iteration + 1, "action distance ratios", batch[gate.ratio_key])
+            require_finite(step, "action distance ratios", batch[gate.ratio_key])
         return expand_and_schedule(batch)
 
-    total = int(cfg.collector.total_frames)
     collector = Collector(
         env,
         gate or actor,
         frames_per_batch=batch_size,
-        total_frames=batch_size * math.ceil((total - frames) / batch_size),
+        total_frames=batch_size * math.ceil((total - progress.frames) / batch_size),
         postproc=postproc,
         auto_register_policy_transforms=False,  # the actor needs no env transform
     )
     # after construction: the collector runs its policy once there, where the gate samples
     # and the bare actor does not; seeded here, U = 1 and no gate draw the same numbers
-    torch.manual_seed(cfg.seed + iteration)
+    torch.manual_seed(cfg.seed + progress.iteration)
     if state is not None:
         set_rng_state(state["rng"])
     test_episodes = TestEpisodes(cfg.env, cfg.eval.episodes, first_test_seed(cfg.seed))
 
-    def checkpoint() -> None:
-        save_checkpoint(
-            run_dir / CHECKPOINT,
-            records.checkpoint_state(
-                cfg,
-                frames=frames,
-                iteration=iteration,
-                wall_time=wall_before + time.perf_counter() - start,
-                next_eval=next_eval,
-                next_ckpt=next_ckpt,
-                policy=(gate or actor).state_dict(),
-                critic=critic.state_dict(),
-                optim=optim.state_dict(),
-                scheduler=scheduler.state_dict() if scheduler is not None else None,
-            ),
-        )
-
     # ---- training loop ------------------------------------------------------------------
-    bar = tqdm(total=total, initial=frames, unit="frames", dynamic_ncols=True)
-    start = tick = time.perf_counter()
-    try:
+    with begun.training(progress, collector.shutdown) as bar:
+        tick = progress.started
         for data in collector:
             collected = time.perf_counter()
-            iteration += 1
-            frames += data.numel()
-            returns = episode_returns(data)
+            progress.advance(data.numel())
             with torch.no_grad():
                 loss_module.value_estimator(
                     data,
@@ -212,7 +191,7 @@ def _train(begun: lifecycle.RunStart) -> None:
                 for _ in range(batch_size // cfg.optim.minibatch_size):
                     terms = loss_module(buffer.sample())
                     loss = terms["loss_objective"] + terms["loss_critic"] + terms["loss_entropy"]
-                    require_finite(iteration, "loss", loss)
+                    require_finite(progress.iteration, "loss", loss)
                     loss.backward()
                     torch.nn.utils.clip_grad_norm_(
                         loss_module.parameters(), cfg.optim.max_grad_norm
@@ -226,19 +205,16 @@ def _train(begun: lifecycle.RunStart) -> None:
             collector.update_policy_weights_()
 
             now = time.perf_counter()
-            row = {
-                "iteration": iteration,
-                "frames": frames,
-                "train_return": returns.mean().item() if returns.numel() else math.nan,
-                "train_episodes": returns.numel(),
-                **records.gate_columns(scheduler.stats if scheduler is not None else None),
-                **{key: value / steps for key, value in sorted(sums.items())},
-                "lr": optim.param_groups[0]["lr"],
-                "fps": data.numel() / (now - tick),
-                "time_collect": collected - tick,
-                "time_update": updated - collected,
-                "wall_time": wall_before + now - start,
-            }
+            row = progress.row(
+                episode_returns(data),
+                scheduler.stats if scheduler is not None else None,
+                {key: value / steps for key, value in sorted(sums.items())},
+                lr=optim.param_groups[0]["lr"],
+                fps=data.numel() / (now - tick),
+                now=now,
+                collect=collected - tick,
+                update=updated - collected,
+            )
             tick = now
             metrics.write(row)
             bar.update(data.numel())
@@ -246,22 +222,24 @@ def _train(begun: lifecycle.RunStart) -> None:
                 ret=f"{row['train_return']:.3f}", pu=f"{row['posterior_uncertainty']:.3f}"
             )
 
-            finished = frames >= total
-            if frames >= next_eval or finished:
+            if progress.evaluation_due():
                 test = test_episodes(actor)
-                tests.write(records.test_row(frames, test, cfg.eval.max_steps))
-                bar.write(f"frames {frames}: test return {test.mean():.3f} ± {test.std():.3f}")
-                next_eval = records.next_due(next_eval, frames, cfg.eval.interval)
-            if frames >= next_ckpt or finished:
-                next_ckpt = records.next_due(next_ckpt, frames, cfg.checkpoint.interval)
-                checkpoint()
-            if finished:
+                tests.write(records.test_row(progress.frames, test, cfg.eval.max_steps))
+                bar.write(
+                    f"frames {progress.frames}: test return {test.mean():.3f} ± {test.std():.3f}"
+                )
+            if progress.checkpoint_due():
+                state = records.checkpoint_state(
+                    cfg,
+                    progress,
+                    policy=(gate or actor).state_dict(),
+                    critic=critic.state_dict(),
+                    optim=optim.state_dict(),
+                    scheduler=scheduler.state_dict() if scheduler is not None else None,
+                )
+                save_checkpoint(run_dir / CHECKPOINT, state)
+            if progress.finished:
                 break
-    except NonFiniteError as err:
-        fail(err, run_dir, status=3)
-    finally:
-        bar.close()
-        collector.shutdown()
     print(next_commands(run_dir, video=False))  # VMAS renders through pyglet: a display
 
 

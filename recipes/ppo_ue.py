@@ -25,7 +25,6 @@ if __name__ == "__main__" and multiprocessing.get_start_method(allow_none=True) 
     multiprocessing.set_forkserver_preload(["recipes.builders.factories"])
 
 import copy
-import math
 import sys
 import time
 from functools import partial
@@ -37,7 +36,6 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig
 from torchrl.objectives.value import GAE
-from tqdm import tqdm
 
 from recipes.builders.factories import (
     make_collector,
@@ -65,14 +63,14 @@ from recipes.evaluation.video import (
     record_episodes,
 )
 from recipes.runs import lifecycle, records
-from recipes.runs.ending import fail, next_commands, sweep_job
+from recipes.runs.ending import next_commands, sweep_job
 from recipes.runs.files import (
     STRUCTURAL_KEYS,
     CSVTable,
     save_checkpoint,
     set_rng_state,
 )
-from recipes.runs.guards import NonFiniteError, require_finite
+from recipes.runs.guards import require_finite
 from recipes.runs.quiet import silence_known_noise
 from torchrl_ue import ThresholdScheduler, UncertaintyGate
 
@@ -190,9 +188,8 @@ def _train(begun: lifecycle.RunStart) -> None:
     )
 
     # ---- resume -------------------------------------------------------------------------
-    frames, iteration, wall_before, next_eval, next_ckpt = records.counters(
-        state, cfg.eval.interval, cfg.checkpoint.interval
-    )
+    total = int(cfg.collector.total_frames)
+    progress = records.Progress(state, total, cfg.eval.interval, cfg.checkpoint.interval)
     if state is not None:
         try:
             gate.load_state_dict(state["gate"])
@@ -217,47 +214,28 @@ def _train(begun: lifecycle.RunStart) -> None:
             ("rewards", ("next", "reward")),
             ("action distance ratios", gate.ratio_key),
         ):
-            require_finite(iteration + 1, name, batch[key])
+            require_finite(progress.iteration + 1, name, batch[key])
         return scheduler(batch)
 
-    total = int(cfg.collector.total_frames)
     collector = make_collector(
         cfg.env,
         cfg.collector,
         gate,
-        total_frames=total - frames,
+        total_frames=total - progress.frames,
         postproc=guarded_schedule,
-        seed=cfg.seed + iteration,  # a resumed run does not replay the same env seeds
+        seed=cfg.seed + progress.iteration,  # a resumed run does not replay the same env seeds
         compile_policy=compile_kwargs if cfg.compile.policy else False,
     )
-
-    def checkpoint() -> None:
-        save_checkpoint(
-            run_dir / CHECKPOINT,
-            records.checkpoint_state(
-                cfg,
-                frames=frames,
-                iteration=iteration,
-                wall_time=wall_before + time.perf_counter() - start,
-                next_eval=next_eval,
-                next_ckpt=next_ckpt,
-                gate=gate.state_dict(),
-                critic=critic.state_dict(),
-                loss=loss_module.state_dict(),
-                scheduler=scheduler.state_dict(),
-                optim=optim.state_dict(),
-            ),
-        )
 
     # the same test episodes at every evaluation, over eval.workers processes
     test_episodes = Evaluator(cfg, seed=first_test_seed(cfg.seed))
 
     def run_evaluation(horizon: int) -> None:
         returns = test_episodes(actor, horizon)  # deterministic: the gate is not involved
-        row = records.test_row(frames, returns, horizon)
+        row = records.test_row(progress.frames, returns, horizon)
         tests.write(row)
         if horizon == cfg.eval.max_steps:
-            logger.log_scalar("test_return", row["test_return_mean"], step=frames)
+            logger.log_scalar("test_return", row["test_return_mean"], step=progress.frames)
             if cfg.eval.video:  # a clip of test episode 0, through the run's logger
                 cpu_actor = actor if device.type == "cpu" else copy.deepcopy(actor).cpu()
                 (clip,), fps = record_episodes(
@@ -268,29 +246,25 @@ def _train(begun: lifecycle.RunStart) -> None:
                     max_steps=cfg.eval.video_steps,
                     size=cfg.eval.video_size,
                 )
-                log_clip(logger, "test_episode", clip, fps, step=frames)
+                log_clip(logger, "test_episode", clip, fps, step=progress.frames)
         bar.write(
-            f"frames {frames}: test return (horizon {horizon}) "
+            f"frames {progress.frames}: test return (horizon {horizon}) "
             f"{row['test_return_mean']:.1f} ± {row['test_return_std']:.1f}"
         )
 
     # ---- training loop ------------------------------------------------------------------
-    bar = tqdm(total=total, initial=frames, unit="frames", dynamic_ncols=True)
-    start = time.perf_counter()
-    tick = resumed = start  # resumed: when the loop went back to the collector
-    try:
+    with begun.training(progress, collector.shutdown, test_episodes.close) as bar:
+        tick = resumed = progress.started  # resumed: when the loop went back to the collector
         torch.set_num_threads(cfg.threads.collect)
         for data in collector:
             collected = time.perf_counter()
             torch.set_num_threads(cfg.threads.train)
-            iteration += 1
-            frames += data.numel()
+            progress.advance(data.numel())
             data = data.to(device)
             done = data["next", "done"].squeeze(-1)
-            episode_returns = data["next", "episode_reward"].squeeze(-1)[done]
 
             if cfg.optim.anneal_lr:
-                set_lr(optim, cfg.optim.lr * (1 - (frames - data.numel()) / total))
+                set_lr(optim, cfg.optim.lr * (1 - (progress.frames - data.numel()) / total))
 
             with torch.no_grad():
                 advantage_fn(data)
@@ -301,7 +275,7 @@ def _train(begun: lifecycle.RunStart) -> None:
                 epochs=cfg.optim.epochs,
                 minibatch_size=cfg.optim.minibatch_size,
                 keys=batch_keys,
-                check=partial(require_finite, iteration, "loss"),
+                check=partial(require_finite, progress.iteration, "loss"),
             )
             updated = time.perf_counter()
             if std_schedule is not None:
@@ -312,29 +286,25 @@ def _train(begun: lifecycle.RunStart) -> None:
             collector.update_policy_weights_()
 
             now = time.perf_counter()
-            row = {
-                "iteration": iteration,
-                "frames": frames,
-                "train_return": episode_returns.mean().item() if done.any() else math.nan,
-                "train_episodes": int(done.sum()),
-                **records.gate_columns(scheduler.stats),
-                **terms,
-                "lr": optim.param_groups[0]["lr"],
-                "fps": data.numel() / (now - tick),
-                # seconds of this iteration in collection (with the postproc), in GAE +
-                # epochs (GAE alone: time_advantage), and in the rest (statistics, weights to
-                # the collector)
-                "time_collect": collected - resumed,
-                "time_update": updated - collected,
-                "time_advantage": advantaged - collected,
-                "time_sync": now - updated,
-                "wall_time": wall_before + now - start,
-            }
+            # seconds of this iteration in collection (with the postproc), in GAE + epochs
+            # (GAE alone: time_advantage), and in the rest (statistics, weights to the collector)
+            row = progress.row(
+                data["next", "episode_reward"].squeeze(-1)[done],
+                scheduler.stats,
+                terms,
+                lr=optim.param_groups[0]["lr"],
+                fps=data.numel() / (now - tick),
+                now=now,
+                collect=collected - resumed,
+                update=updated - collected,
+                advantage=advantaged - collected,
+                sync=now - updated,
+            )
             tick = now
             metrics.write(row)
             for key, value in row.items():
                 if key not in ("iteration", "frames"):
-                    logger.log_scalar(key, value, step=frames)
+                    logger.log_scalar(key, value, step=progress.frames)
             bar.update(data.numel())
             bar.set_postfix(
                 fps=f"{row['fps']:.0f}",
@@ -342,23 +312,23 @@ def _train(begun: lifecycle.RunStart) -> None:
                 pu=f"{row['posterior_uncertainty']:.3f}",
             )
 
-            finished = frames >= total
-            if frames >= next_eval or finished:
+            if progress.evaluation_due():
                 run_evaluation(cfg.eval.max_steps)
-                for horizon in cfg.eval.final_horizons if finished else ():
+                for horizon in cfg.eval.final_horizons if progress.finished else ():
                     run_evaluation(horizon)
-                next_eval = records.next_due(next_eval, frames, cfg.eval.interval)
-            if frames >= next_ckpt or finished:
-                next_ckpt = records.next_due(next_ckpt, frames, cfg.checkpoint.interval)
-                checkpoint()
+            if progress.checkpoint_due():
+                state = records.checkpoint_state(
+                    cfg,
+                    progress,
+                    gate=gate.state_dict(),
+                    critic=critic.state_dict(),
+                    loss=loss_module.state_dict(),
+                    scheduler=scheduler.state_dict(),
+                    optim=optim.state_dict(),
+                )
+                save_checkpoint(run_dir / CHECKPOINT, state)
             torch.set_num_threads(cfg.threads.collect)
             resumed = time.perf_counter()
-    except NonFiniteError as err:
-        fail(err, run_dir, status=3)
-    finally:
-        bar.close()
-        collector.shutdown()
-        test_episodes.close()
     print(next_commands(run_dir, logs=run_dir / "logs"))
 
 

@@ -189,7 +189,28 @@ def test_the_loops_records_are_one_piece_of_code():
     from recipes.runs import records
 
     assert records.next_due(512, 1024, 512) == 1536 and records.next_due(2048, 1024, 512) == 2048
-    assert records.counters(None, 200, 300) == (0, 0, 0.0, 200, 300)
+    fresh = records.Progress(None, 600, 200, 300)
+    assert (fresh.frames, fresh.iteration, fresh.next_eval, fresh.next_ckpt) == (0, 0, 200, 300)
+    fresh.advance(256)
+    assert fresh.evaluation_due() and fresh.next_eval == 400 and not fresh.evaluation_due()
+    assert not fresh.checkpoint_due()
+    fresh.advance(256)  # 512: both due, then the last batch (finished) is due for both
+    assert fresh.checkpoint_due() and fresh.next_ckpt == 600 and fresh.evaluation_due()
+    fresh.advance(88)
+    assert fresh.finished and fresh.evaluation_due() and fresh.checkpoint_due()
+    state = {**fresh.state(), "wall_time": 7.5}
+    resumed = records.Progress(state, 900, 200, 300)
+    assert resumed.state() | {"wall_time": 0} == state | {"wall_time": 0}
+    assert resumed.wall_time() >= 7.5 and not resumed.finished
+    row = resumed.row(torch.tensor([]), None, {"loss": 1.0}, lr=0.1, fps=2.0, now=resumed.started,
+                      collect=0.5)  # fmt: skip
+    assert list(row)[:4] == ["iteration", "frames", "train_return", "train_episodes"]
+    assert (
+        row["iteration"] == 3
+        and row["train_episodes"] == 0
+        and row["train_return"] != row["train_return"]
+    )
+    assert row["time_collect"] == 0.5 and row["wall_time"] == 7.5 and list(row)[-1] == "wall_time"
     row = records.test_row(512, torch.tensor([1.0, 3.0]), 64.0)
     assert row == {"frames": 512, "test_return_mean": 2.0, "test_return_std": pytest.approx(2**0.5),
                    "test_episodes": 2, "horizon": 64}  # fmt: skip

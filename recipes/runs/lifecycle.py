@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
+from tqdm import tqdm
 
 from recipes.checks.toolkit import ConfigError
 from recipes.runs.ending import FAILED, fail, hold
@@ -34,6 +35,8 @@ from recipes.runs.files import (
     load_checkpoint,
     provenance,
 )
+from recipes.runs.guards import NonFiniteError
+from recipes.runs.records import Progress
 
 CONFIG_FILE = "config.yaml"
 
@@ -160,6 +163,23 @@ class RunStart:
         row = provenance(self.frames)
         row["changed"] = "; ".join(f"{k}={g!r} (was {s!r})" for k, (s, g) in self.changed.items())
         starts.write(row)
+
+    @contextlib.contextmanager
+    def training(self, progress: Progress, *closers: Callable[[], Any]) -> Iterator[tqdm]:
+        """The training loop's block: a progress bar over the run's frames from where it
+        stands, the run's clock started (``progress.start_clock``); a non-finite value
+        (:class:`NonFiniteError`) ends the run in one line with exit status 3; the bar and
+        each of ``closers`` (the collector's shutdown, ...) are closed however the block ends."""
+        bar = tqdm(total=progress.total, initial=progress.frames, unit="frames", dynamic_ncols=True)
+        progress.start_clock()
+        try:
+            yield bar
+        except NonFiniteError as err:
+            fail(err, self.run_dir, status=3)
+        finally:
+            bar.close()
+            for close in closers:
+                close()
 
 
 def holds_checkpoint(resume, run_dir: Path, checkpoint: str) -> bool:

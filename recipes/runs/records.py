@@ -1,10 +1,12 @@
-"""What every training loop writes about itself, the same for each app: the counters a resume
-continues from, the gate's columns of ``metrics.csv``, a row of ``test.csv``, when the next
-evaluation or checkpoint is due, and the checkpoint's common part."""
+"""What every training loop keeps and writes about itself, the same for each app: where the run
+is (:class:`Progress`: the counters a resume continues from, when the next evaluation or
+checkpoint is due), a row of ``metrics.csv`` with the gate's columns, a row of ``test.csv``,
+and the checkpoint's common part."""
 
 from __future__ import annotations
 
 import math
+import time
 from typing import Any
 
 import torch
@@ -17,13 +19,87 @@ GATE_COLUMNS = ("uncertainty", "tau", "next_tau", "posterior_uncertainty", "expl
                 "ratio_median", "ratio_q90")  # fmt: skip
 
 
-def counters(state: dict | None, eval_interval: int, checkpoint_interval: int) -> tuple:
-    """``(frames, iteration, wall_time, next_eval, next_ckpt)`` a run starts from: zeros and the
-    first intervals for a fresh run, the checkpoint's for a resumed one."""
-    if state is None:
-        return 0, 0, 0.0, int(eval_interval), int(checkpoint_interval)
-    return (state["frames"], state["iteration"], state["wall_time"], state["next_eval"],
-            state["next_ckpt"])  # fmt: skip
+class Progress:
+    """Where a run is: its frames, iterations and wall time, and the frames at which the next
+    evaluation and checkpoint are due; from zero or from a checkpoint's ``state``.
+
+    Args:
+        state: the checkpoint's state (None: a fresh run).
+        total: the run's frame budget.
+        eval_interval: frames between evaluations.
+        checkpoint_interval: frames between checkpoints.
+    """
+
+    def __init__(
+        self, state: dict | None, total: int, eval_interval: int, checkpoint_interval: int
+    ) -> None:
+        self.total = int(total)
+        self.eval_interval, self.checkpoint_interval = int(eval_interval), int(checkpoint_interval)
+        if state is None:
+            self.frames, self.iteration, self.wall_before = 0, 0, 0.0
+            self.next_eval, self.next_ckpt = self.eval_interval, self.checkpoint_interval
+        else:
+            self.frames, self.iteration = int(state["frames"]), int(state["iteration"])
+            self.wall_before = float(state["wall_time"])
+            self.next_eval, self.next_ckpt = int(state["next_eval"]), int(state["next_ckpt"])
+        self.started = time.perf_counter()
+
+    def start_clock(self) -> float:
+        """Counts the run's wall time from now (the training loop's start) and returns now."""
+        self.started = time.perf_counter()
+        return self.started
+
+    def wall_time(self, now: float | None = None) -> float:
+        """Seconds this run has trained, its earlier starts included."""
+        return self.wall_before + (time.perf_counter() if now is None else now) - self.started
+
+    def advance(self, frames: int) -> None:
+        """One more iteration of ``frames`` frames."""
+        self.iteration += 1
+        self.frames += int(frames)
+
+    @property
+    def finished(self) -> bool:
+        return self.frames >= self.total
+
+    def evaluation_due(self) -> bool:
+        """Whether to evaluate now (every ``eval_interval`` frames and at the end); moves the
+        next evaluation on when it is."""
+        if self.frames < self.next_eval and not self.finished:
+            return False
+        self.next_eval = next_due(self.next_eval, self.frames, self.eval_interval)
+        return True
+
+    def checkpoint_due(self) -> bool:
+        """Whether to checkpoint now (every ``checkpoint_interval`` frames and at the end);
+        moves the next checkpoint on when it is."""
+        if self.frames < self.next_ckpt and not self.finished:
+            return False
+        self.next_ckpt = next_due(self.next_ckpt, self.frames, self.checkpoint_interval)
+        return True
+
+    def state(self) -> dict[str, Any]:
+        """The counters a checkpoint holds (and :class:`Progress` resumes from)."""
+        return {"frames": self.frames, "iteration": self.iteration, "wall_time": self.wall_time(),
+                "next_eval": self.next_eval, "next_ckpt": self.next_ckpt}  # fmt: skip
+
+    def row(self, returns: torch.Tensor, stats: dict[str, Any] | None, terms: dict[str, float],
+            lr: float, fps: float, now: float, **times: float) -> dict[str, Any]:  # fmt: skip
+        """The iteration's row of ``metrics.csv``: the training episodes that ended in the batch
+        (``returns``), the gate's ``stats``, the loss ``terms``, the learning rate, the frames
+        per second, the ``time_*`` seconds of each phase and the wall time at ``now``."""
+        return {
+            "iteration": self.iteration,
+            "frames": self.frames,
+            "train_return": returns.mean().item() if returns.numel() else math.nan,
+            "train_episodes": returns.numel(),
+            **gate_columns(stats),
+            **terms,
+            "lr": lr,
+            "fps": fps,
+            **{f"time_{phase}": seconds for phase, seconds in times.items()},
+            "wall_time": self.wall_time(now),
+        }
 
 
 def gate_columns(stats: dict[str, Any] | None) -> dict[str, Any]:
@@ -50,7 +126,8 @@ def next_due(due: int, frames: int, interval: int) -> int:
     return due
 
 
-def checkpoint_state(cfg: DictConfig, **state: Any) -> dict[str, Any]:
-    """``state`` (counters and the app's modules) with what every checkpoint holds besides:
-    the RNG states and the resolved config the run continues with."""
-    return {**state, "rng": rng_state(), "config": OmegaConf.to_container(cfg, resolve=True)}
+def checkpoint_state(cfg: DictConfig, progress: Progress, **modules: Any) -> dict[str, Any]:
+    """The app's ``modules`` (state dicts) with what every checkpoint holds besides: the
+    counters of ``progress``, the RNG states and the resolved config the run continues with."""
+    return {**progress.state(), **modules, "rng": rng_state(),
+            "config": OmegaConf.to_container(cfg, resolve=True)}  # fmt: skip
