@@ -18,7 +18,8 @@ import pandas as pd
 import torch
 from torchrl.envs.utils import RandomPolicy
 
-from recipes.builders.factories import evaluate, make_env
+from recipes.builders.factories import make_env
+from recipes.evaluation.rollout import first_episodes
 
 
 def random_returns(env_name: str, episodes: int, max_steps: int, seed: int) -> torch.Tensor:
@@ -26,7 +27,7 @@ def random_returns(env_name: str, episodes: int, max_steps: int, seed: int) -> t
     torch.manual_seed(seed)
     env = make_env(env_name, episodes, max_steps, seed=seed + 1_000_003)
     try:
-        return evaluate(env, RandomPolicy(env.action_spec), max_steps)
+        return first_episodes(env, RandomPolicy(env.action_spec), max_steps)[0]
     finally:
         env.close()
 

@@ -1,4 +1,4 @@
-"""Builders for the PPO-UE recipe: environments, collector, actor, critic, loss, evaluation.
+"""Builders for the PPO-UE recipe: environments, collector, actor, critic, loss, optimiser.
 
 Kept apart from ``ppo_ue.py`` so that the recipe reads top to bottom as the
 algorithm; each function here builds one thing from its slice of the config.
@@ -7,7 +7,6 @@ algorithm; each function here builds one thing from its slice of the config.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from contextlib import contextmanager
 from functools import cache, partial
 
@@ -17,7 +16,7 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 from tensordict.nn import AddStateIndependentNormalScale, TensorDictModule
 from torch import nn
 from torchrl.collectors import Collector, MultiSyncCollector
-from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.envs.utils import ExplorationType
 from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import A2CLoss, ClipPPOLoss, KLPENPPOLoss, ReinforceLoss
 
@@ -290,60 +289,3 @@ def make_loss(loss_cfg, actor, critic):
     if name == "reinforce":
         return ReinforceLoss(**common, loss_critic_type="l2")
     raise ValueError(f"loss.name must be one of {', '.join(LOSSES)}; got {name!r}.")
-
-
-# --------------------------------------------------------------------------- evaluation
-@torch.no_grad()
-def evaluate_episodes(
-    env, policy, max_steps: int, *, on_step: Callable[[torch.Tensor], None] | None = None
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Return and length of the first episode of every sub-env under the deterministic policy.
-
-    All ``env.batch_size`` episodes run side by side (one vector step for all);
-    the loop stops as soon as each sub-env has finished one episode, or after
-    ``max_steps`` steps (the env's own horizon truncates there).
-
-    Args:
-        env: a batched TorchRL env with ``("next", "episode_reward")`` (``SyncGymEnv``).
-        policy: the actor; it runs under ``ExplorationType.DETERMINISTIC``.
-        max_steps: the most steps taken.
-
-    Keyword Args:
-        on_step: called after the reset and after every step with the boolean mask of the
-            sub-envs still in their first episode, whose state the env now holds (to render).
-
-    Returns:
-        ``(returns, lengths)``: a float and an int64 tensor with one entry per sub-env.
-    """
-    num = env.batch_size[0]
-    returns = torch.zeros(num)
-    lengths = torch.zeros(num, dtype=torch.int64)
-    finished = torch.zeros(num, dtype=torch.bool)
-    with set_exploration_type(ExplorationType.DETERMINISTIC):
-        td = env.reset()
-        if on_step is not None:
-            on_step(~finished)
-        for _ in range(max_steps):
-            td = policy(td)
-            td, td_next = env.step_and_maybe_reset(td)
-            done = td["next", "done"].reshape(num)
-            episode_reward = td["next", "episode_reward"].reshape(num)
-            step_count = td["next", "step_count"].reshape(num)
-            newly = done & ~finished
-            returns[newly] = episode_reward[newly]
-            lengths[newly] = step_count[newly]
-            finished |= done
-            if on_step is not None and not finished.all():
-                on_step(~finished)
-            if finished.all():
-                break
-            td = td_next
-    # an env horizon beyond max_steps: the unfinished episodes count as far as they got
-    returns[~finished] = episode_reward[~finished]
-    lengths[~finished] = step_count[~finished]
-    return returns, lengths
-
-
-def evaluate(env, policy, max_steps: int) -> torch.Tensor:
-    """The returns of :func:`evaluate_episodes`: one per sub-env."""
-    return evaluate_episodes(env, policy, max_steps)[0]

@@ -19,7 +19,8 @@ from concurrent.futures import Future, ProcessPoolExecutor
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from recipes.builders.factories import evaluate_episodes, make_env, make_models
+from recipes.builders.factories import make_env, make_models
+from recipes.evaluation.rollout import first_episodes
 
 _WORKER_ACTOR = None  # the worker process's copy of the actor, built by its warm-up
 
@@ -35,10 +36,10 @@ def run_block(
     env_name: str, actor, start: int, stop: int, horizon: int, seed: int, *, on_step=None
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """``(returns, lengths)`` of test episodes ``[start, stop)`` side by side, sub-env ``i``
-    seeded ``seed + start + i`` (``on_step``: as for :func:`recipes.builders.factories.evaluate_episodes`)."""
+    seeded ``seed + start + i`` (``on_step``: as for :func:`recipes.evaluation.rollout.first_episodes`)."""
     env = make_env(env_name, stop - start, horizon, seed=seed + start)
     try:
-        return evaluate_episodes(env, actor, horizon, on_step=on_step)
+        return first_episodes(env, actor, horizon, on_step=on_step)
     finally:
         env.close()
 

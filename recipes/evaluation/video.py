@@ -22,8 +22,9 @@ from torchrl.record.loggers import Logger, get_logger
 from torchrl.record.loggers.csv import CSVLogger
 from tqdm import tqdm
 
-from recipes.builders.factories import evaluate_episodes, make_env
+from recipes.builders.factories import make_env
 from recipes.checks.toolkit import missing_video_packages
+from recipes.evaluation.rollout import first_episodes
 
 GL_BACKENDS = ("egl", "osmesa", "glfw")
 
@@ -136,7 +137,7 @@ def record_episodes(
 
     try:
         fps = render_fps(env)
-        evaluate_episodes(env, actor, steps, on_step=grab)
+        first_episodes(env, actor, steps, on_step=grab)
     finally:
         bar.close()
         env.close()

@@ -7,13 +7,12 @@ from collections.abc import Callable
 
 import torch
 from omegaconf import DictConfig
-from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from recipes.builders.vmas_factories import NEXT_EPISODE_REWARD, make_env
+from recipes.evaluation.rollout import first_episodes
 from recipes.runs.files import rng_state, set_rng_state
 
 
-@torch.no_grad()
 def run_vmas_block(
     env_cfg: DictConfig,
     actor,
@@ -26,28 +25,16 @@ def run_vmas_block(
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """``(returns, lengths)`` of test episodes ``[start, stop)``: one VMAS env each, side by side,
     the block's envs seeded together with ``seed + start``, each episode's return the mean
-    over agents of their summed rewards where it first ends (``horizon`` at the latest). The
-    global generators are left as they were (VMAS seeds torch's, numpy's and Python's).
-    ``on_step`` gets, after every step, the mask of the envs still in their first episode."""
+    over agents of their summed rewards where it first ends (``horizon`` at the latest), by
+    :func:`recipes.evaluation.rollout.first_episodes` (``on_step``: as there). The global
+    generators are left as they were (VMAS seeds torch's, numpy's and Python's)."""
     saved = rng_state()
     env = make_env(env_cfg, stop - start, seed + start)
-    finished = torch.zeros(stop - start, dtype=torch.bool)
-
-    def progress(_env, td) -> None:
-        finished.logical_or_(td["next", "done"].reshape(-1))
-        if on_step is not None:
-            on_step(~finished)
-
     try:
-        with set_exploration_type(ExplorationType.DETERMINISTIC):
-            rollout = env.rollout(int(horizon), actor, break_when_any_done=False, callback=progress)
+        return first_episodes(env, actor, horizon, reward_key=NEXT_EPISODE_REWARD, on_step=on_step)
     finally:
         env.close()
         set_rng_state(saved)
-    done = rollout["next", "done"].squeeze(-1)
-    ends = torch.where(done.any(dim=1), done.int().argmax(dim=1), done.shape[1] - 1)
-    returns = rollout[NEXT_EPISODE_REWARD][torch.arange(stop - start), ends]
-    return returns.mean(dim=(-2, -1)), ends + 1
 
 
 class TestEpisodes:
