@@ -6,6 +6,8 @@
 Runs ``experiment=standard`` as shipped (its compile keys, workers and threads from the
 machine's cores) at U = 1 for ``--tasks`` x ``--seeds`` into ``--out/runs/<task>/u1.0_seed<s>``,
 one run after another, each with ``resume=auto`` (a stopped check resumes where it stopped),
+timing each run that goes from nothing to complete in one start, launch to exit, into
+``--out/launch_to_exit.csv`` (alone on the machine, that is the whole 1M-frame run's time),
 then judges each task's final test returns (horizon 1000) against the committed U = 1 runs of
 ``--reference`` (``results/mujoco-v5/runs``, the five-task study):
 
@@ -20,8 +22,11 @@ complete runs on either side is *incomplete* (no interval). Writes ``--out/REPOR
 from __future__ import annotations
 
 import argparse
+import csv
+import statistics
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 from recipes.analysis.stats import MIN_RUNS, bootstrap_ci, difference_ci, iqm
@@ -29,6 +34,7 @@ from recipes.analysis.sweep_runs import Run, discover, final_test, fmt, per_run_
 
 ROOT = Path(__file__).resolve().parents[1]
 HORIZON = 1000
+TIMES = "launch_to_exit.csv"  # seconds from launch to exit of each run made in one start
 
 
 def run_missing(out: Path, tasks: list[str], seeds: list[int], extra: list[str]) -> None:
@@ -45,8 +51,32 @@ def run_missing(out: Path, tasks: list[str], seeds: list[int], extra: list[str])
                 "ue.uncertainty=1.0", f"seed={seed}", "resume=auto", f"hydra.run.dir={run_dir}",
                 *extra,
             ]  # fmt: skip
+            fresh = not (run_dir / "checkpoint.pt").exists()
             print(" ".join(cmd[1:]), file=sys.stderr, flush=True)
+            launched = time.perf_counter()
             subprocess.run(cmd, cwd=ROOT, check=True)
+            if fresh:  # a resumed run's time is not a whole run's
+                record_time(out, task, seed, time.perf_counter() - launched)
+
+
+def record_time(out: Path, task: str, seed: int, seconds: float) -> None:
+    """A row of ``--out/launch_to_exit.csv``: a run made whole in one start, and its seconds."""
+    path = out / TIMES
+    new = not path.exists()
+    with path.open("a", newline="") as f:
+        writer = csv.writer(f)
+        if new:
+            writer.writerow(["task", "seed", "seconds"])
+        writer.writerow([task, seed, f"{seconds:.1f}"])
+
+
+def launch_to_exit(out: Path) -> dict[tuple[str, int], float]:
+    """``(task, seed): seconds`` of the runs timed whole (the last timing of each)."""
+    path = out / TIMES
+    if not path.exists():
+        return {}
+    with path.open() as f:
+        return {(r["task"], int(r["seed"])): float(r["seconds"]) for r in csv.DictReader(f)}
 
 
 def finals(runs: list[Run], task: str) -> list[float]:
@@ -97,17 +127,26 @@ def report(out: Path, reference: Path, tasks: list[str]) -> str:
         )
     complete = [r for r in new_runs if r.status == "complete"]
     if complete:
+        times = launch_to_exit(out)
         table = per_run_table(complete, HORIZON, None, level=1000.0)
         lines += [
             "",
-            "| run | test return | training wall time (min) | commit | CPU |",
-            "|---|---:|---:|---|---|",
+            "| run | test return | training wall time (min) | launch to exit (min) | commit | CPU |",
+            "|---|---:|---:|---:|---|---|",
             *(
                 f"| {row.task} seed {row.seed} | {fmt(row.test, 1)} | {fmt(row.wall_min, 1)} "
+                f"| {fmt(times[(row.task, row.seed)] / 60, 1) if (row.task, row.seed) in times else '—'} "
                 f"| `{row.commits}` | {row.cpus} |"
                 for row in table.itertuples()
             ),
         ]
+        for task in tasks:
+            whole = [sec for (t, _), sec in times.items() if t == task]
+            if whole:
+                lines.append(
+                    f"\n{task}: median launch to exit {fmt(statistics.median(whole), 0)} s over "
+                    f"{len(whole)} whole runs (each run made in one start, `{TIMES}`)."
+                )
     return "\n".join(lines) + "\n"
 
 

@@ -51,3 +51,22 @@ def test_report_tells_unchanged_from_moved_and_incomplete(tmp_path):
         "hopper seed 0", "hopper seed 1", "hopper seed 2", "humanoid seed 0", "humanoid seed 1",
         "walker2d seed 0", "walker2d seed 1", "walker2d seed 2",
     ]  # fmt: skip
+
+
+def test_the_report_gives_each_whole_runs_launch_to_exit_and_the_median(tmp_path):
+    from benchmarks.learning import record_time
+
+    reference, out = tmp_path / "study" / "runs", tmp_path / "check"
+    for seed, final in enumerate(COMMITTED):
+        write_run(reference, "walker2d", 1.0, seed, final)
+    for seed, final in enumerate([3300.0, 3500.0, 3400.0]):
+        write_run(out / "runs", "walker2d", 1.0, seed, final)
+    for seed, seconds in ((0, 600.0), (1, 900.0), (0, 660.0)):  # seed 0 timed again: the last
+        record_time(out, "walker2d", seed, seconds)
+
+    text = report(out, reference, ["walker2d"])
+
+    table = rows(text)
+    assert table["walker2d seed 0"][3] == "11.0" and table["walker2d seed 1"][3] == "15.0"
+    assert table["walker2d seed 2"][3] == "—"  # resumed, or made before the timing
+    assert "walker2d: median launch to exit 780 s over 2 whole runs" in text
