@@ -95,12 +95,7 @@ def test_ray_backend_runs_ppo_ue_exactly_when_synchronous_and_never_yields_a_sta
         gate = pendulum_gate()
         sched = ThresholdScheduler(gate, uncertainty=float(U))
         collector = Collector(two, gate, backend="ray", sync=True, postproc=sched, **kwargs)
-        ready(collector)
-        collect_and_check(collector, gate, sched)
-        # TorchRL's RayCollector itself, built directly, synchronous
-        gate = pendulum_gate()
-        sched = ThresholdScheduler(gate, uncertainty=float(U))
-        collector = RayCollector([make_pendulum_env], gate, sync=True, postproc=sched, **kwargs)
+        assert type(collector) is RayCollector  # what Collector(backend="ray") builds
         ready(collector)
         collect_and_check(collector, gate, sched)
         # asynchronous (Ray's default): the postproc runs on the driver, uncopied; a batch
