@@ -206,12 +206,14 @@ def _check_gated(gate, td, out):
 @pytest.mark.parametrize("distribution", ["independent_normal", "tanh_normal"])
 def test_gate_works_under_torch_compile(distribution):
     # one graph: fullgraph=True raises at any graph break (the unscheduled-gate check is
-    # skipped while compiling: a break there costs a tenth of a collector's step time)
+    # skipped while compiling: a break there costs a tenth of a collector's step time).
+    # Dynamo and AOTAutograd trace it as for inductor; inductor's C++ code for the gate runs
+    # in tests/test_compose.py's compile_policy collector, exactly
     gate = moved_gate(distribution, annealed_scale=distribution == "independent_normal")
     td = obs_td(batch=(64,))
     with set_exploration_type(RANDOM):
         gate.tau.fill_(gate(td.clone())["ue_ratio"].median())
-        compiled = torch.compile(gate, fullgraph=True)
+        compiled = torch.compile(gate, fullgraph=True, backend="aot_eager")
         out = compiled(td.clone())
     assert 0 < out["ue_explore"].sum() < 64
     _check_gated(gate, td, out)
