@@ -248,11 +248,13 @@ def contender(
     return Run(steady=steady, whole=whole, warmup=warm, elapsed=elapsed, peak=peak)
 
 
-def update_floor(setting: str, threads: int, step: str = "compiled") -> dict[str, float]:
+def update_floor(
+    setting: str, threads: int, step: str = "compiled", updates: int = 3
+) -> dict[str, float]:
     """``benchmarks/update.py --json``: the step (compiled, or ``eager``) over ready
     minibatches and the recipe loop, ms per update, in a fresh process."""
     cmd = [sys.executable, "benchmarks/update.py", f"--setting={setting}", "--json",
-           "--updates=3", f"--threads={threads}", *(["--eager"] if step == "eager" else [])]  # fmt: skip
+           f"--updates={updates}", f"--threads={threads}", *(["--eager"] if step == "eager" else [])]  # fmt: skip
     return json.loads(run_measured(cmd)[0].stdout.strip().splitlines()[-1])
 
 
@@ -470,7 +472,7 @@ def run_setting(setting: str, args, workdir: Path, has_sb3: bool) -> list[str]:
         one_worker = contender("raw", per_worker, horizon, frames=args.frames // workers,
                                workdir=workdir, seed=i)  # fmt: skip
         floors["collect"].append(frames_per_worker / one_worker.steady)
-        both = update_floor(setting, int(cfg.threads.train), args.floor_step)
+        both = update_floor(setting, int(cfg.threads.train), args.floor_step, args.floor_updates)
         floors["step"].append(both["step_ms"] / 1e3)
         floors["loop"].append(both["loop_ms"] / 1e3)
         floors["steps"] = both["steps"]
@@ -503,6 +505,9 @@ def main(argv: list[str] | None = None) -> None:
         "--floor-step", choices=["compiled", "eager"], default="compiled",
         help="the update floor's step (eager: a machine without a C++ compiler)",
     )  # fmt: skip
+    parser.add_argument(
+        "--floor-updates", type=int, default=3, help="timed updates of the update floor, each round"
+    )
     parser.add_argument(
         "--gate-frames", type=int, default=20_000, help="frames of the policy-forward timing"
     )

@@ -11,7 +11,7 @@ def test_throughput_benchmark_produces_the_table(tmp_path):
     out = tmp_path / "perf.md"
     cmd = [sys.executable, "benchmarks/throughput.py", "--settings", "paper", "--frames", "2048",
            "--repeats", "1", "--warmup", "1", "--variants", "eager", "--skip-default",
-           "--raw-envs", "4", "--floor-step", "eager",
+           "--raw-envs", "4", "--floor-step", "eager", "--floor-updates", "1",
            "--sb3-envs", "8", "--gate-frames", "512", "--markdown", str(out)]  # fmt: skip
     proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
