@@ -44,10 +44,9 @@ class Progress:
             self.next_eval, self.next_ckpt = int(state["next_eval"]), int(state["next_ckpt"])
         self.started = time.perf_counter()
 
-    def start_clock(self) -> float:
-        """Counts the run's wall time from now (the training loop's start) and returns now."""
+    def start_clock(self) -> None:
+        """Counts the run's wall time from now (the training loop's start, ``started``)."""
         self.started = time.perf_counter()
-        return self.started
 
     def wall_time(self, now: float | None = None) -> float:
         """Seconds this run has trained, its earlier starts included."""
