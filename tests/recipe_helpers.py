@@ -7,8 +7,10 @@ import csv
 import importlib.util
 import io
 import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -122,9 +124,6 @@ def recipe_module():
 def kill_when(cmd: list[str], ready, timeout: float = 240.0) -> None:
     """Runs ``cmd`` and kills it with SIGKILL (no handler, no cleanup) as soon as ``ready()``
     holds; fails if the process ended first."""
-    import signal
-    import time
-
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + timeout
