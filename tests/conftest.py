@@ -2,6 +2,14 @@
 
 from __future__ import annotations
 
+import multiprocessing
+import os
+
+# Two test workers share the machine's cores, each running torch with as many threads: an
+# OpenMP thread that waits for a descheduled peer sleeps instead of spinning on a core the other
+# worker needs (set before torch loads; the tests' subprocesses inherit it). Results unchanged.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
 import gymnasium as gym
 import pytest
 import torch
@@ -75,6 +83,21 @@ def make_pendulum_env(num_envs: int = 2, horizon: int = 40, seed: int = 0) -> Tr
     )
     env.set_seed(seed)
     return env
+
+
+def use_forkserver() -> None:
+    """Worker processes fork from a server that has imported torch, TorchRL, the recipe's
+    builders and these, as the recipe's workers do when it runs as a script, instead of each
+    spawned worker importing them again (importing TorchRL chooses spawn). Forkserver workers,
+    like spawned ones, receive the policy and the env builders pickled."""
+    multiprocessing.set_start_method("forkserver", force=True)
+    multiprocessing.set_forkserver_preload(["tests.conftest", "recipes.builders.factories"])
+
+
+def pytest_configure(config):
+    """In-process tests' collector and env workers use :func:`use_forkserver`; the scripts the
+    tests run keep their own start method."""
+    use_forkserver()
 
 
 @pytest.fixture(params=sorted(DISTRIBUTIONS))

@@ -102,7 +102,8 @@ _RECIPE = []  # this process's recipe module, loaded on first use
 
 def run_recipe_here(run_dir: Path, *overrides: str, check: bool = True):
     """:func:`run_recipe` in this process (no interpreter start-up): for runs that need no
-    process of their own (no kill, no compile, no worker processes)."""
+    process of their own (no kill, no compile); collector workers fork from the tests'
+    forkserver (``tests/conftest.py``)."""
     if not _RECIPE:
         _RECIPE.append(load_recipe_module())
     done = _run_here(_RECIPE[0], run_dir, *overrides)

@@ -26,7 +26,7 @@ from torchrl.envs import (
     VecNormV2,
 )
 
-from tests.conftest import make_actor, make_pendulum_env, perturb_
+from tests.conftest import make_actor, make_pendulum_env, perturb_, use_forkserver
 from tests.test_collection import expected_tau
 from torchrl_ue import ThresholdScheduler, UncertaintyGate
 from torchrl_ue.functional import action_distance_ratio
@@ -268,6 +268,7 @@ def run_in_own_process(kind: str, mode: str) -> str:
 
 
 if __name__ == "__main__":  # one backend case, in a process of its own
+    use_forkserver()  # its workers start as the in-process tests' do
     kind, mode = sys.argv[1], sys.argv[2]
     gate = pendulum_gate()
     sched = ThresholdScheduler(gate, uncertainty=float(U))

@@ -120,7 +120,7 @@ def test_refuses_to_overwrite_an_existing_run(tmp_path):
 
 
 def test_two_collector_workers_with_shared_normalisation(tmp_path):
-    run_recipe(tmp_path, "collector.workers=2")
+    run_recipe_here(tmp_path, "collector.workers=2")
     metrics = read_csv(tmp_path / "metrics.csv")
     assert [int(r["frames"]) for r in metrics] == [256, 512, 768, 1024]
     # workers gated with the trainer's threshold: the explore fraction is the PU it reports
