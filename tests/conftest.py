@@ -1,4 +1,5 @@
-"""Shared builders for the tests: tiny actors and a tiny vectorised gymnasium env."""
+"""Shared builders for the tests (tiny actors, a tiny vectorised gymnasium env) and the test
+processes' settings: OpenMP's wait policy and the workers' start method."""
 
 from __future__ import annotations
 
