@@ -14,6 +14,9 @@ from __future__ import annotations
 
 import multiprocessing
 import multiprocessing.forkserver
+import sys
+
+from recipes.runs.cores import available_cores
 
 if __name__ == "__main__" and multiprocessing.get_start_method(allow_none=True) is None:
     # MultiSyncCollector's workers fork from a server process that imports torch, TorchRL and
@@ -23,9 +26,14 @@ if __name__ == "__main__" and multiprocessing.get_start_method(allow_none=True) 
     # chosen a start method yet (importing TorchRL chooses spawn): an importer keeps its own.
     multiprocessing.set_start_method("forkserver")
     multiprocessing.set_forkserver_preload(["recipes.builders.factories"])
+    if available_cores() > 1 and not {"-m", "--multirun"} & set(sys.argv[1:]):
+        # a single run on several cores gets several workers by default: the server starts
+        # now and imports on another core while this process imports, so the workers are
+        # ready sooner (docs/performance.md); on one core, or in a sweep's launcher, _train
+        # starts it, and only for a run with workers
+        multiprocessing.forkserver.ensure_running()
 
 import copy
-import sys
 import time
 from functools import partial
 from pathlib import Path
