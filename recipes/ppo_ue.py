@@ -149,8 +149,9 @@ def _train(begun: lifecycle.RunStart) -> None:
         except VideoUnavailable as err:
             begun.refuse(ConfigError("eval.video", True, str(err)))
     if cfg.collector.workers > 1 and multiprocessing.get_start_method() == "forkserver":
-        # the server imports the envs and TorchRL while this process builds the models, not
-        # after (a run with one worker never starts it)
+        # where the preamble did not start it already (one core, a sweep job): the server
+        # imports the envs and TorchRL while this process builds the models, not after (a run
+        # with one worker never starts it)
         multiprocessing.forkserver.ensure_running()
     device = resolve_device(cfg.device)
     torch.set_num_threads(cfg.threads.train)
