@@ -18,7 +18,11 @@ import sys
 
 from recipes.runs.cores import available_cores
 
-if __name__ == "__main__" and multiprocessing.get_start_method(allow_none=True) is None:
+if (
+    __name__ == "__main__"
+    and multiprocessing.get_start_method(allow_none=True) is None
+    and "forkserver" in multiprocessing.get_all_start_methods()  # not on Windows
+):
     # MultiSyncCollector's workers fork from a server process that imports torch, TorchRL and
     # the envs while this process imports the same, instead of each spawned worker importing
     # them again after the trainer has. Unlike plain fork, the workers do not inherit the
