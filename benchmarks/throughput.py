@@ -11,7 +11,7 @@ For each setting (``experiment=standard``: 2,048 frames per update, 10 epochs of
 minibatches; ``experiment=paper``: 80 full-batch epochs) the contenders are
 
 - the recipe (U = 0.96) in each ``--variants`` of its compile keys: ``eager`` (none),
-  ``step`` (``compile.step``: the whole gradient step), ``step+policy`` (also the
+  ``step`` (``compile.step``: the gradient step), ``step+policy`` (also the
   collector's policy), ``loss+policy`` (the loss module's forward and the policy); the variant
   equal to the experiment's own compile keys is marked ``(default)``, and ratios are taken of
   it (``--skip-default`` leaves it out when it is not listed: ratios then go unreported);

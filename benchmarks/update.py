@@ -11,7 +11,7 @@ Rows, each over ``--updates`` updates after one warm-up update (where a compile 
   ``loss_*`` terms, ``zero_grad()``, ``backward()``, ``clip_grad_norm_`` per network,
   ``Adam(fused=True).step()`` (on a GPU each timestamp waits for the device);
 - ``eager``, ``compile.loss``, ``compile.step``: ``make_update`` itself, the loss module
-  compiled or the whole step compiled (as the recipe's keys do), timed per update;
+  compiled or the step compiled (as the recipe's keys do), timed per update;
 - ``arithmetic``: the same actor and critic networks' forward on the minibatch, a scalar of
   their outputs, ``backward()`` and the same Adam step: the matrix work of an update without
   the loss's distributions, ratios, clipping and diagnostics (a floor, not a loss);
@@ -213,8 +213,10 @@ def compiled_step(args, device):
     cfg, actor, critic, loss, batch = build(args.setting, device)
     optim = make_optimizer(loss.parameters(), lr=3e-4, eps=1e-5, tensor_lr=not args.eager)
     clip_groups = [list(actor.parameters()), list(critic.parameters())]
-    step = make_update(loss, optim, clip_groups, cfg.optim.max_grad_norm)
-    return cfg, loss, step if args.eager else torch.compile(step), batch
+    step = make_update(
+        loss, optim, clip_groups, cfg.optim.max_grad_norm, compile_kwargs=None if args.eager else {}
+    )
+    return cfg, loss, step, batch
 
 
 def loop_against_step(args, device, sync) -> dict[str, float]:
@@ -289,8 +291,13 @@ def main() -> None:
             step = arithmetic_step(actor, critic, optim)
         else:
             loss_fn = torch.compile(loss) if name == "compile.loss" else loss
-            step = make_update(loss_fn, optim, clip_groups, cfg.optim.max_grad_norm)
-            step = torch.compile(step) if name == "compile.step" else step
+            step = make_update(
+                loss_fn,
+                optim,
+                clip_groups,
+                cfg.optim.max_grad_norm,
+                compile_kwargs={} if name == "compile.step" else None,
+            )
         warm, times = timed(step, batches, args.updates, sync)
         print(f"| {name} | {blank} | {1e3 * statistics.median(times):.1f} | {warm:.1f} |")
     both = loop_against_step(args, device, sync)

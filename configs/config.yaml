@@ -16,7 +16,7 @@ threads:               # torch.set_num_threads per phase (docs/performance.md)
   train: ${cores:}     # the update: every core available to the process (2 on a 2-core machine)
 
 compile:               # torch.compile, as in TorchRL's sota ppo_mujoco.py (docs/performance.md)
-  step: false          # the whole gradient step: loss forward, backward, both clips, Adam's step
+  step: false          # the gradient step: loss forward, backward, both clips (Adam's fused step stays eager)
   advantage: false     # the GAE module
   policy: false        # the collector's policy (the collector's compile_policy)
   loss: false          # the loss module's forward alone (inside compile.step: leave it false)

@@ -185,16 +185,16 @@ def _train(begun: lifecycle.RunStart) -> None:
     # Clipped per network: one global norm would let the critic's (unnormalised-return) gradient
     # shrink the actor's step.
     clip_groups = [list(actor.parameters()), list(critic.parameters())]
-    # one gradient step; compile.step compiles it whole, compile.loss only the loss's forward
+    # one gradient step; compile.step compiles its forward, backward and clips, compile.loss
+    # only the loss's forward
     compile_kwargs = {"mode": cfg.compile.mode}
     update = make_update(
         torch.compile(loss_module, **compile_kwargs) if cfg.compile.loss else loss_module,
         optim,
         clip_groups,
         cfg.optim.max_grad_norm,
+        compile_kwargs=compile_kwargs if cfg.compile.step else None,
     )
-    if cfg.compile.step:
-        update = torch.compile(update, **compile_kwargs)
     batch_keys = minibatch_keys(loss_module)  # what a minibatch carries to the loss
     advantage_fn = (
         torch.compile(advantage, **compile_kwargs) if cfg.compile.advantage else advantage

@@ -295,7 +295,7 @@ def test_each_compile_key_compiles_its_part_and_nothing_else(
 
     def spy(target, **kwargs):  # records what the recipe hands torch.compile; runs it eagerly
         name = getattr(target, "__name__", type(target).__name__)
-        seen.add({"update": "step", "GAE": "advantage", "ClipPPOLoss": "loss"}.get(name, name))
+        seen.add({"gradients": "step", "GAE": "advantage", "ClipPPOLoss": "loss"}.get(name, name))
         return target
 
     monkeypatch.setattr(torch, "compile", spy)

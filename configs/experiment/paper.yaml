@@ -16,7 +16,7 @@ policy:
 eval:
   episodes: 100
   max_steps: 2048
-compile:   # the whole gradient step (docs/performance.md, "Where the time goes")
+compile:   # the gradient step (docs/performance.md, "Where the time goes")
   step: true
   advantage: false   # GAE compiles in ~10 s with a recompile and saves ~4 ms an iteration
 # clip epsilon 0.2 is the clip_ppo default (configs/objective/clip_ppo.yaml)

@@ -41,7 +41,7 @@ eval:
   interval: 100_000
 threads:
   train: 1   # 64-sample steps: a second thread costs more than it brings (docs/performance.md)
-compile:   # the whole gradient step and the collector's policy: the fastest whole 1M-frame run
+compile:   # the gradient step and the collector's policy: the fastest whole 1M-frame run
   step: true   # (docs/performance.md, "Where the time goes")
   advantage: false   # GAE compiles in ~10 s with a recompile and saves ~4 ms an iteration
   policy: true

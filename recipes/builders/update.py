@@ -1,10 +1,13 @@
-"""One gradient step of the recipe as one function: loss -> backward -> clip -> optimiser step.
+"""One gradient step of the recipe: zero the gradients -> loss -> backward -> clip -> optimiser step.
 
-Shaped like the update of TorchRL's sota ``ppo_mujoco.py``, so that ``torch.compile`` can take
-it whole (``compile.step``): the loss's forward and backward, both gradient clips and Adam's
-step are compiled together (Dynamo splits the graph at ``backward()``). Everything in it is a
-stock part called through its public API: the configured TorchRL loss, ``Tensor.backward``,
-``torch.nn.utils.clip_grad_norm_`` per network and ``torch.optim.Adam``.
+Shaped like the update of TorchRL's sota ``ppo_mujoco.py``. ``compile.step`` compiles the
+gradient computation in it, the loss's forward and backward and both gradient clips (Dynamo
+splits that graph at ``backward()``); ``zero_grad()`` and Adam's step run around the compiled
+part, as Dynamo would run them anyway (it skips ``Optimizer.zero_grad`` and runs the fused Adam
+kernel eagerly), without the Dynamo frames and guards that tracing into ``Optimizer.step`` costs
+at every step (`docs/performance.md`). Everything in it is a stock part called through its
+public API: the configured TorchRL loss, ``Tensor.backward``, ``torch.nn.utils.clip_grad_norm_``
+per network and ``torch.optim.Adam``.
 
 A compiled optimiser step re-traces whenever a Python-float learning rate changes, so a run
 that compiles the update and anneals the rate gives Adam a tensor learning rate and anneals it
@@ -44,8 +47,9 @@ def minibatches(flat: TensorDictBase, size: int, keys: list | None = None):
         return
     source = flat if keys is None else flat.select(*keys)
     shuffled = source[torch.randperm(flat.numel(), device=flat.device)]
-    for begin in range(0, flat.numel(), size):
-        yield shuffled[begin : begin + size]
+    yield from shuffled.split(
+        size
+    )  # consecutive views; the last one shorter if size does not divide
 
 
 def logged_terms(terms: TensorDictBase) -> dict[str, torch.Tensor]:
@@ -104,22 +108,33 @@ def make_update(
     optim: torch.optim.Optimizer,
     clip_groups: list[list[torch.nn.Parameter]],
     max_grad_norm: float,
+    *,
+    compile_kwargs: dict | None = None,
 ) -> Callable[[TensorDictBase], tuple[torch.Tensor, dict[str, torch.Tensor]]]:
     """The recipe's gradient step on one minibatch.
 
     Returns ``update(batch) -> (loss, logged)``: the summed ``loss_*`` terms (detached) and
     :func:`logged_terms`. Gradients are clipped per network (one global norm would let the
-    critic's gradient, on unnormalised returns, shrink the actor's step).
+    critic's gradient, on unnormalised returns, shrink the actor's step). With
+    ``compile_kwargs`` (``torch.compile``'s keyword arguments) the loss's forward, backward and
+    clips are compiled; ``zero_grad()`` and ``optim.step()`` stay eager around them.
     """
 
-    def update(batch: TensorDictBase) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    def gradients(batch: TensorDictBase) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         terms = loss_module(batch)
         loss = sum(value for key, value in terms.items() if key.startswith("loss_"))
-        optim.zero_grad()
         loss.backward()
         for params in clip_groups:
             torch.nn.utils.clip_grad_norm_(params, max_grad_norm)
-        optim.step()
         return loss.detach(), logged_terms(terms)
+
+    if compile_kwargs is not None:
+        gradients = torch.compile(gradients, **compile_kwargs)
+
+    def update(batch: TensorDictBase) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        optim.zero_grad()
+        loss, logged = gradients(batch)
+        optim.step()
+        return loss, logged
 
     return update
