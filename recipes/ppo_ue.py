@@ -237,7 +237,7 @@ def _train(begun: lifecycle.RunStart) -> None:
         total_frames=total - progress.frames,
         postproc=guarded_schedule,
         seed=cfg.seed + progress.iteration,  # a resumed run does not replay the same env seeds
-        compile_policy=compile_kwargs if cfg.compile.policy else None,
+        compile_policy=compile_kwargs if cfg.compile.policy else False,
     )
 
     # the same test episodes at every evaluation, over eval.workers processes

@@ -134,44 +134,6 @@ def test_synchronous_collectors_run_ppo_ue_exactly(kind):
     assert any(traced) == (kind == "Collector:compile_policy")
 
 
-@pytest.mark.parametrize("warmup, traces", [(None, 1), (1, 2)])
-def test_the_recipe_collector_traces_its_compiled_gate_once(warmup, traces):
-    """``make_collector`` compiles the policy from its third call: the first step's input (the
-    env's reset) lacks the policy's outputs that later inputs carry, so TorchRL's default
-    (compile at the second call, ``warmup=1``) traces the gate twice."""
-    from omegaconf import OmegaConf
-
-    from recipes.builders.factories import make_collector
-
-    graphs = []
-
-    def counting_backend(graph_module, example_inputs):
-        graphs.append(graph_module)
-        return graph_module.forward
-
-    env_cfg = OmegaConf.create({"name": "Pendulum-v1", "num_envs": 2, "max_episode_steps": 40})
-    collector_cfg = OmegaConf.create({"frames_per_batch": 32, "workers": 1})
-    compile_kwargs = {"backend": counting_backend}
-    if warmup is not None:
-        compile_kwargs["warmup"] = warmup  # TorchRL's own compile_with_warmup argument
-    torch.manual_seed(0)
-    collector = make_collector(
-        env_cfg,
-        collector_cfg,
-        pendulum_gate(),
-        total_frames=96,
-        postproc=None,
-        seed=0,
-        compile_policy=compile_kwargs,
-    )
-    try:
-        batches = [batch for batch in collector]
-    finally:
-        collector.shutdown()
-    assert len(batches) == 3 and all(batch.numel() == 32 for batch in batches)
-    assert len(graphs) == traces
-
-
 def gym_pendulum(transform=None):
     """TorchRL's own GymEnv (one Pendulum), with the step count and return, and ``transform``."""
     env = TransformedEnv(GymEnv("Pendulum-v1"), Compose(StepCounter(40), RewardSum()))

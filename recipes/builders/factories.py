@@ -110,27 +110,11 @@ def tracking_camera(name: str) -> dict[str, str]:
         env.close()
 
 
-# TorchRL compiles a collector's policy at its call number ``warmup`` (``compile_with_warmup``),
-# counting from 0: call 0 is the collector's own at construction, call 1 the first step's, whose
-# input (the env's reset) lacks the policy's outputs that every later step's input carries, so
-# compiling at call 1 (TorchRL's default) traces the policy twice; at call 2, once
-POLICY_COMPILE_WARMUP = 2
-
-
 def make_collector(
-    env_cfg,
-    collector_cfg,
-    policy,
-    *,
-    total_frames: int,
-    postproc,
-    seed: int,
-    compile_policy: dict | None = None,
+    env_cfg, collector_cfg, policy, *, total_frames: int, postproc, seed: int, compile_policy=False
 ):
     """A ``Collector`` over one vector env, or a ``MultiSyncCollector`` over
-    ``collector.workers`` processes, each with its own ``env.num_envs`` vector env; the policy
-    compiled with ``compile_policy`` (``torch.compile``'s keyword arguments) when given, from
-    its third call (:data:`POLICY_COMPILE_WARMUP`).
+    ``collector.workers`` processes, each with its own ``env.num_envs`` vector env.
 
     Collection runs on the CPU whatever device the policy lives on; after each
     update ``collector.update_policy_weights_()`` carries the weights, the gate's
@@ -149,9 +133,7 @@ def make_collector(
         "env_device": "cpu",
         "policy_device": "cpu",
         "storing_device": "cpu",
-        "compile_policy": (
-            False if compile_policy is None else {"warmup": POLICY_COMPILE_WARMUP, **compile_policy}
-        ),
+        "compile_policy": compile_policy,
         "auto_register_policy_transforms": False,
     }
     workers = int(collector_cfg.workers)
