@@ -12,6 +12,9 @@ Rows, each over ``--updates`` updates after one warm-up update (where a compile 
   ``Adam(fused=True).step()`` (on a GPU each timestamp waits for the device);
 - ``eager``, ``compile.loss``, ``compile.step``: ``make_update`` itself, the loss module
   compiled or the step compiled (as the recipe's keys do), timed per update;
+- ``compile.step, whole``: ``torch.compile`` of the whole eager ``make_update``, ``zero_grad()``
+  and Adam's step inside the compiled function (the same graphs and numbers as ``compile.step``;
+  Dynamo runs those two eagerly through frames of their own);
 - ``arithmetic``: the same actor and critic networks' forward on the minibatch, a scalar of
   their outputs, ``backward()`` and the same Adam step: the matrix work of an update without
   the loss's distributions, ratios, clipping and diagnostics (a floor, not a loss);
@@ -20,6 +23,9 @@ Rows, each over ``--updates`` updates after one warm-up update (where a compile 
   the loss check, the logged means) over a batch that carries every entry a collected batch
   does, against the same compiled step over the loop's own minibatches made beforehand: the
   loop's cost beyond the step's (the target: at most 1.15x).
+
+``--whole`` prints one JSON line: ``compile.step`` against the whole step compiled, alternating
+in one process, and whether their parameters stayed bit-identical.
 
 ``--json`` prints one JSON line instead: the compiled step's and the recipe loop's ms per
 update (``benchmarks/throughput.py`` reads it); ``--eager`` makes that step the eager one.
@@ -245,6 +251,37 @@ def loop_against_step(args, device, sync) -> dict[str, float]:
     }
 
 
+def step_against_whole(args, device, sync) -> dict[str, float]:
+    """``compile.step`` (the gradient computation compiled, ``zero_grad`` and Adam's step
+    eager) against ``torch.compile`` of the whole eager step, in one process, alternating over
+    the same minibatches from the same initial weights: ms per update, median of
+    ``--updates``, and whether both left bit-identical parameters."""
+    steps, losses = {}, {}
+    for name in ("compile.step", "compile.step, whole"):
+        torch.manual_seed(0)
+        cfg, actor, critic, loss, batch = build(args.setting, device)
+        optim = make_optimizer(loss.parameters(), lr=3e-4, eps=1e-5, tensor_lr=True)
+        clip_groups = [list(actor.parameters()), list(critic.parameters())]
+        whole = name == "compile.step, whole"
+        step = make_update(
+            loss, optim, clip_groups, cfg.optim.max_grad_norm, compile_kwargs=None if whole else {}
+        )
+        steps[name] = (torch.compile(step) if whole else step, minibatches(cfg, batch))
+        losses[name] = loss
+    for step, batches in steps.values():
+        timed(step, batches, 1, sync)  # the compiles, and one update each from the same start
+    times = {name: [] for name in steps}
+    for i in range(args.updates):
+        for name in sorted(steps, reverse=bool(i % 2)):
+            step, batches = steps[name]
+            times[name] += timed(step, batches, 1, sync)[1]
+    a, b = (list(loss.parameters()) for loss in losses.values())
+    return {
+        **{f"{name} ms": 1e3 * statistics.median(t) for name, t in times.items()},
+        "identical parameters": all(torch.equal(x, y) for x, y in zip(a, b)),
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--setting", choices=["standard", "paper"], default="standard")
@@ -253,10 +290,16 @@ def main() -> None:
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--json", action="store_true", help="only the loop against the step")
     parser.add_argument("--eager", action="store_true", help="--json with the eager step")
+    parser.add_argument(
+        "--whole", action="store_true", help="compile.step against the whole step compiled"
+    )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     device = resolve_device(args.device)
     sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
+    if args.whole:
+        print(json.dumps(step_against_whole(args, device, sync)))
+        return
     if args.json:
         print(json.dumps(loop_against_step(args, device, sync)))
         return
@@ -282,7 +325,7 @@ def main() -> None:
     print(f"| eager, split | {' | '.join(f'{med[p]:.1f}' for p in PARTS)} | {total:.1f} | |")
 
     blank = " | ".join("" for _ in PARTS)
-    for name in ("eager", "compile.loss", "compile.step", "arithmetic"):
+    for name in ("eager", "compile.loss", "compile.step", "compile.step, whole", "arithmetic"):
         cfg, actor, critic, loss, batch = build(args.setting, device)
         batches = minibatches(cfg, batch)
         optim = make_optimizer(loss.parameters(), lr=3e-4, eps=1e-5, tensor_lr=True)
@@ -298,6 +341,7 @@ def main() -> None:
                 cfg.optim.max_grad_norm,
                 compile_kwargs={} if name == "compile.step" else None,
             )
+            step = torch.compile(step) if name == "compile.step, whole" else step
         warm, times = timed(step, batches, args.updates, sync)
         print(f"| {name} | {blank} | {1e3 * statistics.median(times):.1f} | {warm:.1f} |")
     both = loop_against_step(args, device, sync)

@@ -1,13 +1,12 @@
 """One gradient step of the recipe: zero the gradients -> loss -> backward -> clip -> optimiser step.
 
-Shaped like the update of TorchRL's sota ``ppo_mujoco.py``. ``compile.step`` compiles the
-gradient computation in it, the loss's forward and backward and both gradient clips (Dynamo
-splits that graph at ``backward()``); ``zero_grad()`` and Adam's step run around the compiled
-part, as Dynamo would run them anyway (it skips ``Optimizer.zero_grad`` and runs the fused Adam
-kernel eagerly), without the Dynamo frames and guards that tracing into ``Optimizer.step`` costs
-at every step (`docs/performance.md`). Everything in it is a stock part called through its
-public API: the configured TorchRL loss, ``Tensor.backward``, ``torch.nn.utils.clip_grad_norm_``
-per network and ``torch.optim.Adam``.
+Shaped like the update of TorchRL's sota ``ppo_mujoco.py``, the gradients zeroed first.
+``compile.step`` compiles the gradient computation in it, the loss's forward and backward and
+both gradient clips (Dynamo splits that graph at ``backward()``); ``zero_grad()`` and Adam's step
+run eagerly around the compiled part, as Dynamo would run them anyway (it skips
+``Optimizer.zero_grad`` and runs the fused Adam kernel eagerly; `docs/performance.md`).
+Everything in it is a stock part called through its public API: the configured TorchRL loss,
+``Tensor.backward``, ``torch.nn.utils.clip_grad_norm_`` per network and ``torch.optim.Adam``.
 
 A compiled optimiser step re-traces whenever a Python-float learning rate changes, so a run
 that compiles the update and anneals the rate gives Adam a tensor learning rate and anneals it
