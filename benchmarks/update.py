@@ -213,15 +213,20 @@ def timed(step, batches, updates: int, sync) -> tuple[float, list[float]]:
     return warm, runs
 
 
+def recipe_step(cfg, actor, critic, loss_fn, optim, compile_kwargs: dict | None):
+    """``make_update`` as the recipe builds it: one clip group per network, the config's norm."""
+    clip_groups = [list(actor.parameters()), list(critic.parameters())]
+    return make_update(
+        loss_fn, optim, clip_groups, cfg.optim.max_grad_norm, compile_kwargs=compile_kwargs
+    )
+
+
 def compiled_step(args, device):
     """``compile.step`` as the recipe builds it (eager with ``--eager``: a machine without a C++
     compiler), with its config, loss and batch."""
     cfg, actor, critic, loss, batch = build(args.setting, device)
     optim = make_optimizer(loss.parameters(), lr=3e-4, eps=1e-5, tensor_lr=not args.eager)
-    clip_groups = [list(actor.parameters()), list(critic.parameters())]
-    step = make_update(
-        loss, optim, clip_groups, cfg.optim.max_grad_norm, compile_kwargs=None if args.eager else {}
-    )
+    step = recipe_step(cfg, actor, critic, loss, optim, None if args.eager else {})
     return cfg, loss, step, batch
 
 
@@ -251,7 +256,7 @@ def loop_against_step(args, device, sync) -> dict[str, float]:
     }
 
 
-def step_against_whole(args, device, sync) -> dict[str, float]:
+def step_against_whole(args, device, sync) -> dict[str, float | bool]:
     """``compile.step`` (the gradient computation compiled, ``zero_grad`` and Adam's step
     eager) against ``torch.compile`` of the whole eager step, in one process, alternating over
     the same minibatches from the same initial weights: ms per update, median of
@@ -261,11 +266,8 @@ def step_against_whole(args, device, sync) -> dict[str, float]:
         torch.manual_seed(0)
         cfg, actor, critic, loss, batch = build(args.setting, device)
         optim = make_optimizer(loss.parameters(), lr=3e-4, eps=1e-5, tensor_lr=True)
-        clip_groups = [list(actor.parameters()), list(critic.parameters())]
         whole = name == "compile.step, whole"
-        step = make_update(
-            loss, optim, clip_groups, cfg.optim.max_grad_norm, compile_kwargs=None if whole else {}
-        )
+        step = recipe_step(cfg, actor, critic, loss, optim, None if whole else {})
         steps[name] = (torch.compile(step) if whole else step, minibatches(cfg, batch))
         losses[name] = loss
     for step, batches in steps.values():
@@ -329,17 +331,12 @@ def main() -> None:
         cfg, actor, critic, loss, batch = build(args.setting, device)
         batches = minibatches(cfg, batch)
         optim = make_optimizer(loss.parameters(), lr=3e-4, eps=1e-5, tensor_lr=True)
-        clip_groups = [list(actor.parameters()), list(critic.parameters())]
         if name == "arithmetic":
             step = arithmetic_step(actor, critic, optim)
         else:
             loss_fn = torch.compile(loss) if name == "compile.loss" else loss
-            step = make_update(
-                loss_fn,
-                optim,
-                clip_groups,
-                cfg.optim.max_grad_norm,
-                compile_kwargs={} if name == "compile.step" else None,
+            step = recipe_step(
+                cfg, actor, critic, loss_fn, optim, {} if name == "compile.step" else None
             )
             step = torch.compile(step) if name == "compile.step, whole" else step
         warm, times = timed(step, batches, args.updates, sync)

@@ -46,9 +46,8 @@ def minibatches(flat: TensorDictBase, size: int, keys: list | None = None):
         return
     source = flat if keys is None else flat.select(*keys)
     shuffled = source[torch.randperm(flat.numel(), device=flat.device)]
-    yield from shuffled.split(
-        size
-    )  # consecutive views; the last one shorter if size does not divide
+    # consecutive views; the last one shorter where size does not divide the batch
+    yield from shuffled.split(size)
 
 
 def logged_terms(terms: TensorDictBase) -> dict[str, torch.Tensor]:
