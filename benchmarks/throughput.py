@@ -3,7 +3,7 @@ standard PPO settings and the paper's, in one command.
 
     python benchmarks/throughput.py                                   # both settings, 3 rounds
     python benchmarks/throughput.py --settings standard --frames 81920 --repeats 3
-    python benchmarks/throughput.py --whole-frames 1000000            # also one whole run each
+    python benchmarks/throughput.py --whole-frames 1000000            # also 3 whole runs each
     python benchmarks/throughput.py --repeats 0 --whole-frames 1000000   # the whole runs alone
     python benchmarks/throughput.py --frames 4096 --repeats 1 --markdown /tmp/perf.md
 
@@ -42,9 +42,13 @@ gave to others during the run (``/proc/stat``), the largest over the rounds. Rat
 medians and paired (median over rounds of the ratio within a round) with a 95 % percentile
 bootstrap interval of the paired median (whole rounds resampled).
 
-``--whole-frames N`` adds, after the rounds, one run of N frames of every contender per
-setting, timed from launch to exit (set-up, compile and the training loop; the recipe's final
-evaluation is one 1-step episode).
+``--whole-frames N`` adds, after the rounds, ``--whole-repeats`` runs (seeds 0, 1, ...,
+alternating orders) of N frames of every contender but raw stepping per setting, timed from
+launch to exit. The recipe's whole runs are the experiment as a user runs it: its evaluations
+and checkpoints included (SB3's evaluate nothing). Their table gives the median wall time and
+the recipe's time split into collection, GAE, epochs and the rest (start-up, evaluations,
+checkpoints, logging), each summed over the run, against the floors of the rounds (when there
+were rounds) times the run's iterations.
 """
 
 from __future__ import annotations
@@ -159,6 +163,8 @@ class Run:
     elapsed: float = math.nan  # s, launch to exit
     peak: int = 0  # bytes
     phases: dict[str, float] = field(default_factory=dict)  # s per iteration, after warm-up
+    totals: dict[str, float] = field(default_factory=dict)  # s over all iterations, per phase
+    iterations: int = 0
 
 
 def steady_state(frames: list[int], ends: list[float], warmup: int) -> tuple[float, float]:
@@ -190,15 +196,26 @@ def default_variant(experiment: str) -> str:
 
 
 def recipe(
-    experiment: str, *overrides: str, frames: int, workdir: Path, tag: str, seed=0, warmup=10
+    experiment: str,
+    *overrides: str,
+    frames: int,
+    workdir: Path,
+    tag: str,
+    seed=0,
+    warmup=10,
+    as_shipped=False,
 ) -> Run:
-    """One recipe run of ``frames`` frames in ``workdir / tag_seed_frames``."""
-    run_dir = workdir / f"{tag}_{seed}_{frames}"
+    """One recipe run of ``frames`` frames in ``workdir / tag_seed_frames``: with one 1-step
+    evaluation episode and no checkpoint, or ``as_shipped``, with the experiment's own."""
+    run_dir = workdir / f"{tag}_{seed}_{frames}{'_shipped' if as_shipped else ''}"
+    light = [
+        "eval.episodes=1", "eval.max_steps=1", "eval.final_horizons=[]",
+        f"eval.interval={10**9}", f"checkpoint.interval={10**9}",
+    ]  # fmt: skip
     cmd = [
         sys.executable, "recipes/ppo_ue.py", f"experiment={experiment}", "ue.uncertainty=0.96",
-        f"seed={seed}", f"collector.total_frames={frames}", "eval.episodes=1",
-        "eval.max_steps=1", "eval.final_horizons=[]", f"eval.interval={10**9}",
-        f"checkpoint.interval={10**9}", f"hydra.run.dir={run_dir}", *overrides,
+        f"seed={seed}", f"collector.total_frames={frames}", *([] if as_shipped else light),
+        f"hydra.run.dir={run_dir}", *overrides,
     ]  # fmt: skip
     _, peak, appeared, elapsed = run_measured(cmd, first_row=run_dir / "metrics.csv")
     lines = (run_dir / "metrics.csv").read_text().strip().splitlines()
@@ -219,6 +236,11 @@ def recipe(
             phase: statistics.median(float(r[f"time_{phase}"]) for r in rows[warmup:] or rows)
             for phase in ("collect", "advantage", "update", "sync")
         },
+        totals={
+            phase: sum(float(r[f"time_{phase}"]) for r in rows)
+            for phase in ("collect", "advantage", "update", "sync")
+        },
+        iterations=len(rows),
     )
 
 
@@ -313,7 +335,7 @@ def fmt(value: float, digits: int = 0) -> str:
     return "–" if math.isnan(value) else f"{value:,.{digits}f}"
 
 
-def report(setting: str, runs: dict[str, list[Run]], default: str, whole: dict[str, Run]):
+def report(setting: str, runs: dict[str, list[Run]], default: str, whole: dict[str, list[Run]]):
     """The markdown tables of one setting: the rounds' (when there were rounds), the whole runs'
     (when there were whole runs)."""
     experiment, horizon, _ = SETTINGS[setting]
@@ -321,22 +343,64 @@ def report(setting: str, runs: dict[str, list[Run]], default: str, whole: dict[s
     if any(runs.values()):
         lines += rounds_tables(setting, runs, default)
     if whole:
-        lines += whole_run_table(whole)
+        lines += whole_run_table(setting, whole)
     return lines
 
 
-def whole_run_table(whole: dict[str, Run]) -> list[str]:
-    """Each whole run's wall time and its ratio to the faster SB3 whole run."""
-    best = min((n for n in whole if n.startswith("SB3")), key=lambda n: whole[n].elapsed,
-               default=None)  # fmt: skip
+def whole_run_table(setting: str, whole: dict[str, list[Run]]) -> list[str]:
+    """Each contender's whole runs: the median wall time, each run's, the ratio to the faster
+    SB3; then each recipe's phases summed over its run (medians over the runs) against the
+    rounds' floors times its iterations."""
+    elapsed = {name: statistics.median(r.elapsed for r in rs) for name, rs in whole.items()}
+    best = min((n for n in whole if n.startswith("SB3")), key=elapsed.get, default=None)
     lines = [
         "",
-        "| whole run, launch to exit | frames | wall time (min) | ratio to the better SB3 |",
-        "|---|---:|---:|---:|",
+        "| whole run, launch to exit | frames | wall time (min, median) | runs (s) "
+        "| ratio to the better SB3 |",
+        "|---|---:|---:|---|---:|",
     ]
-    for name, run in whole.items():
-        rel = f"{run.elapsed / whole[best].elapsed:.2f}" if best else "–"
-        lines.append(f"| {name} | {WHOLE_FRAMES[0]:,} | {run.elapsed / 60:.1f} | {rel} |")
+    for name, rs in whole.items():
+        rel = f"{elapsed[name] / elapsed[best]:.2f}" if best else "–"
+        each = ", ".join(f"{r.elapsed:.0f}" for r in rs)
+        lines.append(
+            f"| {name} | {WHOLE_FRAMES[0]:,} | {elapsed[name] / 60:.1f} | {each} | {rel} |"
+        )
+    floors = FLOORS.get(setting, {})
+    for name, rs in whole.items():
+        if not rs[0].totals:
+            continue
+
+        def med(value, rs: list[Run] = rs) -> float:
+            return statistics.median(value(r) for r in rs)
+
+        iterations = rs[0].iterations
+        parts = {
+            "collection": (med(lambda r: r.totals["collect"]), floors.get("collect")),
+            "GAE": (med(lambda r: r.totals["advantage"]), None),
+            "epochs": (med(lambda r: r.totals["update"] - r.totals["advantage"]),
+                       floors.get("step")),  # fmt: skip
+            "the rest (start-up, evaluations, checkpoints)": (
+                med(lambda r: r.elapsed - sum(r.totals.values())), None),  # fmt: skip
+        }
+        lines += [
+            "",
+            f"| {name}, whole run: s over its {iterations} iterations (median of runs) "
+            "| recipe | floor | ratio |",
+            "|---|---:|---:|---:|",
+        ]
+        floor_sum = 0.0
+        for part, (seconds, per_iteration) in parts.items():
+            if per_iteration:
+                floor = iterations * statistics.median(per_iteration)
+                floor_sum += floor
+                lines.append(f"| {part} | {seconds:.0f} | {floor:.0f} | {seconds / floor:.2f} |")
+            else:
+                lines.append(f"| {part} | {seconds:.0f} | – | – |")
+        if floor_sum:
+            lines.append(
+                f"| launch to exit | {elapsed[name]:.0f} | {floor_sum:.0f} "
+                f"| {elapsed[name] / floor_sum:.2f} |"
+            )
     return lines
 
 
@@ -476,11 +540,16 @@ def run_setting(setting: str, args, workdir: Path, has_sb3: bool) -> list[str]:
         floors["step"].append(both["step_ms"] / 1e3)
         floors["loop"].append(both["loop_ms"] / 1e3)
         floors["steps"] = both["steps"]
-    whole = {}
-    for name, run in contenders.items() if args.whole_frames else ():
-        if not name.startswith("raw"):
-            whole[name] = run(frames=args.whole_frames, workdir=workdir, seed=0)
-            print(f"{setting} whole {name}: {whole[name].elapsed:.0f} s", file=sys.stderr)
+    whole: dict[str, list[Run]] = {}
+    entrants = [(n, r) for n, r in contenders.items() if not n.startswith("raw")]
+    for i in range(args.whole_repeats if args.whole_frames else 0):
+        for name, run in entrants if i % 2 == 0 else entrants[::-1]:
+            if name.startswith("recipe"):
+                run = partial(run, as_shipped=True)
+            result = run(frames=args.whole_frames, workdir=workdir, seed=i)
+            whole.setdefault(name, []).append(result)
+            print(f"{setting} whole run {i + 1}/{args.whole_repeats} {name}: "
+                  f"{result.elapsed:.0f} s", file=sys.stderr)  # fmt: skip
     return report(setting, runs, default, whole)
 
 
@@ -495,7 +564,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS))
     parser.add_argument("--sb3-envs", type=int, nargs="*", default=[1, 8], help="none: no SB3")
     parser.add_argument("--raw-envs", type=int, default=None, help="default: the setting's")
-    parser.add_argument("--whole-frames", type=int, default=0, help="also one run of N frames each")
+    parser.add_argument("--whole-frames", type=int, default=0, help="also whole runs of N frames")
+    parser.add_argument("--whole-repeats", type=int, default=3, help="whole runs of each contender")
     parser.add_argument("--device", default=None, help="also the default with device=DEVICE")
     parser.add_argument("--markdown", type=Path, default=None, help="also write the report here")
     parser.add_argument(
@@ -514,6 +584,8 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     if args.repeats < 0 or (args.repeats == 0 and not args.whole_frames):
         parser.error("--repeats must be >= 1, or 0 with --whole-frames N (the whole runs alone)")
+    if args.whole_frames and args.whole_repeats < 1:
+        parser.error("--whole-repeats must be >= 1")
     has_sb3 = importlib.util.find_spec("stable_baselines3") is not None
     WHOLE_FRAMES[0] = args.whole_frames
 

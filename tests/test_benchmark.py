@@ -83,24 +83,58 @@ def test_paired_interval_brackets_the_paired_median_and_collapses_for_one_round(
 
 
 def test_whole_runs_alone_report_the_whole_run_table_and_no_rounds(monkeypatch):
-    """``--repeats 0 --whole-frames N``: the report holds the whole-run table only, each row's
-    ratio to the faster SB3 whole run."""
+    """``--repeats 0 --whole-frames N``: the report holds the whole-run tables only: each
+    contender's median wall time, its runs, its ratio to the faster SB3; the recipe's phases
+    summed over its run (no floors without rounds)."""
     from benchmarks import throughput
 
     names = ["recipe step (default)", "SB3 PPO n_envs=1", "SB3 PPO n_envs=8"]
     runs = {name: [] for name in names}
+    totals = {"collect": 200.0, "advantage": 4.0, "update": 254.0, "sync": 1.0}
     whole = {
-        name: throughput.Run(steady=1.0, whole=1.0, elapsed=seconds)
+        name: [
+            throughput.Run(steady=1.0, whole=1.0, elapsed=seconds + extra,
+                           totals=totals if name.startswith("recipe") else {}, iterations=489)
+            for extra in (30.0, 0.0, -10.0)
+        ]  # fmt: skip
         for name, seconds in zip(names, [600.0, 900.0, 800.0], strict=True)
     }
     monkeypatch.setattr(throughput, "WHOLE_FRAMES", [1_000_000])
+    monkeypatch.setattr(throughput, "FLOORS", {})
     lines = throughput.report("standard", runs, "step", whole)
     assert lines[0] == "### `experiment=standard` (Walker2d-v5, training horizon 1000)"
     assert not any("steady" in line for line in lines)
-    assert lines[-3:] == [
-        "| recipe step (default) | 1,000,000 | 10.0 | 0.75 |",
-        "| SB3 PPO n_envs=1 | 1,000,000 | 15.0 | 1.12 |",
-        "| SB3 PPO n_envs=8 | 1,000,000 | 13.3 | 1.00 |",
+    assert lines[4:7] == [
+        "| recipe step (default) | 1,000,000 | 10.0 | 630, 600, 590 | 0.75 |",
+        "| SB3 PPO n_envs=1 | 1,000,000 | 15.0 | 930, 900, 890 | 1.12 |",
+        "| SB3 PPO n_envs=8 | 1,000,000 | 13.3 | 830, 800, 790 | 1.00 |",
+    ]
+    # the recipe's phases: 600 s launch to exit, 459 s in its iterations, 141 s the rest
+    assert lines[-4:] == [
+        "| collection | 200 | – | – |",
+        "| GAE | 4 | – | – |",
+        "| epochs | 250 | – | – |",
+        "| the rest (start-up, evaluations, checkpoints) | 141 | – | – |",
+    ]
+
+
+def test_whole_run_phases_against_the_rounds_floors(monkeypatch):
+    """With rounds, each phase's floor is its per-iteration floor times the run's iterations,
+    and launch to exit is set against the two floors' sum."""
+    from benchmarks import throughput
+
+    run = throughput.Run(steady=1.0, whole=1.0, elapsed=500.0, iterations=100,
+                         totals={"collect": 40.0, "advantage": 1.0, "update": 51.0, "sync": 0.0})  # fmt: skip
+    monkeypatch.setattr(throughput, "WHOLE_FRAMES", [204_800])
+    monkeypatch.setattr(throughput, "FLOORS", {"standard": {"collect": [0.2, 0.1, 0.3],
+                                                            "step": [0.4, 0.45, 0.5]}})  # fmt: skip
+    lines = throughput.whole_run_table("standard", {"recipe step (default)": [run]})
+    assert lines[-5:] == [
+        "| collection | 40 | 20 | 2.00 |",
+        "| GAE | 1 | – | – |",
+        "| epochs | 50 | 45 | 1.11 |",
+        "| the rest (start-up, evaluations, checkpoints) | 408 | – | – |",
+        "| launch to exit | 500 | 65 | 7.69 |",
     ]
 
 
