@@ -201,3 +201,16 @@ def test_the_studies_take_the_slurm_and_ray_launchers_whole():
         assert ray["ray"]["remote"] == {"num_cpus": 1, "max_retries": 0}
         joblib = launcher_config(study)  # the studies' default: one job per available core
         assert joblib["_target_"].endswith("JoblibLauncher") and joblib["n_jobs"] == "${cores:}"
+
+
+def test_cpu_model_names_the_family_and_model_of_the_first_processor(tmp_path):
+    """Hosts sold under one name ("AMD EPYC") differ in speed: provenance and the benchmarks'
+    headers carry the family and model numbers of the first processor's block."""
+    from recipes.runs.files import cpu_model
+
+    info = tmp_path / "cpuinfo"
+    block = "processor\t: {i}\ncpu family\t: {f}\nmodel\t\t: 2\nmodel name\t: AMD EPYC\n"
+    info.write_text(block.format(i=0, f=26) + "\n" + block.format(i=1, f=25))
+    assert cpu_model(info) == "AMD EPYC (family 26, model 2)"
+    info.write_text("processor\t: 0\nmodel name\t: Some CPU\n")
+    assert cpu_model(info) == "Some CPU"

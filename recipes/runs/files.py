@@ -121,12 +121,21 @@ def finished_by_tables(run_dir: Path, total_frames: int, horizons: Sequence[int]
     return end >= total_frames and set(horizons) <= final
 
 
-def cpu_model() -> str:
-    """The CPU's model name (from ``/proc/cpuinfo``; the platform's processor elsewhere)."""
+def cpu_model(cpuinfo: Path = Path("/proc/cpuinfo")) -> str:
+    """The CPU's model name with its family and model numbers (from ``/proc/cpuinfo``, e.g.
+    ``AMD EPYC (family 26, model 2)``: hosts sold under one name differ in speed by 2x); the
+    platform's processor elsewhere."""
     try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
+        fields: dict[str, str] = {}
+        for line in cpuinfo.read_text().splitlines():
+            key, _, value = line.partition(":")
+            if not key.strip():
+                break  # the first processor's block is enough
+            fields.setdefault(key.strip(), value.strip())
+        if "model name" in fields:
+            numbers = [f"{k} {fields[k]}" for k in ("cpu family", "model") if k in fields]
+            suffix = f" ({', '.join(numbers).replace('cpu family', 'family')})" if numbers else ""
+            return fields["model name"] + suffix
     except OSError:
         pass
     return platform.processor() or "unknown CPU"
