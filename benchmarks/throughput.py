@@ -377,10 +377,14 @@ def whole_run_table(setting: str, whole: dict[str, list[Run]]) -> list[str]:
         parts = {
             "collection": (med(lambda r: r.totals["collect"]), floors.get("collect")),
             "GAE": (med(lambda r: r.totals["advantage"]), None),
-            "epochs": (med(lambda r: r.totals["update"] - r.totals["advantage"]),
-                       floors.get("step")),  # fmt: skip
+            "epochs": (
+                med(lambda r: r.totals["update"] - r.totals["advantage"]),
+                floors.get("step"),
+            ),
             "the rest (start-up, evaluations, checkpoints)": (
-                med(lambda r: r.elapsed - sum(r.totals.values())), None),  # fmt: skip
+                med(lambda r: r.elapsed - sum(r.totals.values())),
+                None,
+            ),
         }
         lines += [
             "",

@@ -93,10 +93,15 @@ def test_whole_runs_alone_report_the_whole_run_table_and_no_rounds(monkeypatch):
     totals = {"collect": 200.0, "advantage": 4.0, "update": 254.0, "sync": 1.0}
     whole = {
         name: [
-            throughput.Run(steady=1.0, whole=1.0, elapsed=seconds + extra,
-                           totals=totals if name.startswith("recipe") else {}, iterations=489)
+            throughput.Run(
+                steady=1.0,
+                whole=1.0,
+                elapsed=seconds + extra,
+                totals=totals if name.startswith("recipe") else {},
+                iterations=489,
+            )
             for extra in (30.0, 0.0, -10.0)
-        ]  # fmt: skip
+        ]
         for name, seconds in zip(names, [600.0, 900.0, 800.0], strict=True)
     }
     monkeypatch.setattr(throughput, "WHOLE_FRAMES", [1_000_000])
