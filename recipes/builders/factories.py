@@ -20,6 +20,7 @@ from torchrl.envs.utils import ExplorationType
 from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import A2CLoss, ClipPPOLoss, KLPENPPOLoss, ReinforceLoss
 
+from recipes.builders.heap import FreezeHeapOnce
 from recipes.builders.normalization import RunningObsNorm
 from recipes.builders.vector_env import DropInfo, SyncGymEnv
 from torchrl_ue import AnnealedNormalScale
@@ -135,6 +136,8 @@ def make_collector(
         "storing_device": "cpu",
         "compile_policy": compile_policy,
         "auto_register_policy_transforms": False,
+        # each process that collects freezes its start-up heap after its first batch
+        "post_collect_hook": FreezeHeapOnce(),
     }
     workers = int(collector_cfg.workers)
     if workers == 1:
