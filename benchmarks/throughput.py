@@ -167,6 +167,9 @@ class Run:
     iterations: int = 0
 
 
+PHASES = ("collect", "advantage", "update", "sync")  # the time_* columns of metrics.csv
+
+
 def steady_state(frames: list[int], ends: list[float], warmup: int) -> tuple[float, float]:
     """``(steady frames/s, warm-up seconds)`` from the cumulative frames and end times of each
     iteration: the rate over the iterations after the first ``warmup`` (all but the first when
@@ -225,6 +228,7 @@ def recipe(
         [int(r["frames"]) for r in rows], [float(r["wall_time"]) for r in rows], warmup
     )
     first = rows[0]
+    times = {phase: [float(r[f"time_{phase}"]) for r in rows] for phase in PHASES}
     return Run(
         steady=steady,
         whole=int(rows[-1]["frames"]) / float(rows[-1]["wall_time"]),
@@ -232,14 +236,8 @@ def recipe(
         warmup=warm,
         elapsed=elapsed,
         peak=peak,
-        phases={
-            phase: statistics.median(float(r[f"time_{phase}"]) for r in rows[warmup:] or rows)
-            for phase in ("collect", "advantage", "update", "sync")
-        },
-        totals={
-            phase: sum(float(r[f"time_{phase}"]) for r in rows)
-            for phase in ("collect", "advantage", "update", "sync")
-        },
+        phases={phase: statistics.median(t[warmup:] or t) for phase, t in times.items()},
+        totals={phase: sum(t) for phase, t in times.items()},
         iterations=len(rows),
     )
 

@@ -56,7 +56,7 @@ from recipes.builders.factories import (
     resolve_device,
     scale_schedule,
 )
-from recipes.builders.heap import freeze_heap
+from recipes.builders.heap import FreezeHeapOnce
 from recipes.builders.update import (
     make_optimizer,
     make_update,
@@ -269,7 +269,8 @@ def _train(begun: lifecycle.RunStart) -> None:
     # ---- training loop ------------------------------------------------------------------
     with begun.training(progress, collector.shutdown, test_episodes.close) as bar:
         tick = resumed = progress.started  # resumed: when the loop went back to the collector
-        frozen = False
+        # the models, the compiled step and the collector exist after the first iteration
+        freeze_after_first_iteration = FreezeHeapOnce()
         torch.set_num_threads(cfg.threads.collect)
         for data in collector:
             collected = time.perf_counter()
@@ -342,9 +343,7 @@ def _train(begun: lifecycle.RunStart) -> None:
                     optim=optim.state_dict(),
                 )
                 save_checkpoint(run_dir / CHECKPOINT, state)
-            if not frozen:  # the models, the compiled step and the collector exist by now
-                freeze_heap()
-                frozen = True
+            freeze_after_first_iteration(data)
             torch.set_num_threads(cfg.threads.collect)
             resumed = time.perf_counter()
     print(next_commands(run_dir, logs=run_dir / "logs"))

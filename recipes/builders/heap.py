@@ -21,9 +21,10 @@ def freeze_heap() -> None:
 
 
 class FreezeHeapOnce:
-    """A collector's ``post_collect_hook``: :func:`freeze_heap` after the first batch of each
-    process it runs in (each worker gets its own copy; by then the worker has built its env and
-    compiled its policy), nothing afterwards."""
+    """:func:`freeze_heap` at the first call, nothing afterwards. As a collector's
+    ``post_collect_hook`` it runs after the first batch of each process it runs in (each worker
+    gets its own copy; by then the worker has built its env and compiled its policy); the
+    trainer calls its own after its first iteration."""
 
     def __init__(self) -> None:
         self.done = False

@@ -133,9 +133,9 @@ def cpu_model(cpuinfo: Path = Path("/proc/cpuinfo")) -> str:
                 break  # the first processor's block is enough
             fields.setdefault(key.strip(), value.strip())
         if "model name" in fields:
-            numbers = [f"{k} {fields[k]}" for k in ("cpu family", "model") if k in fields]
-            suffix = f" ({', '.join(numbers).replace('cpu family', 'family')})" if numbers else ""
-            return fields["model name"] + suffix
+            labels = {"cpu family": "family", "model": "model"}
+            numbers = [f"{label} {fields[key]}" for key, label in labels.items() if key in fields]
+            return fields["model name"] + (f" ({', '.join(numbers)})" if numbers else "")
     except OSError:
         pass
     return platform.processor() or "unknown CPU"
