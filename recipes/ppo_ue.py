@@ -56,7 +56,7 @@ from recipes.builders.factories import (
     resolve_device,
     scale_schedule,
 )
-from recipes.builders.heap import FreezeHeapOnce
+from recipes.builders.settle import SettleOnce
 from recipes.builders.update import (
     make_optimizer,
     make_update,
@@ -270,7 +270,7 @@ def _train(begun: lifecycle.RunStart) -> None:
     with begun.training(progress, collector.shutdown, test_episodes.close) as bar:
         tick = resumed = progress.started  # resumed: when the loop went back to the collector
         # the models, the compiled step and the collector exist after the first iteration
-        freeze_after_first_iteration = FreezeHeapOnce()
+        freeze_after_first_iteration = SettleOnce()
         torch.set_num_threads(cfg.threads.collect)
         for data in collector:
             collected = time.perf_counter()

@@ -20,8 +20,8 @@ from torchrl.envs.utils import ExplorationType
 from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import A2CLoss, ClipPPOLoss, KLPENPPOLoss, ReinforceLoss
 
-from recipes.builders.heap import FreezeHeapOnce
 from recipes.builders.normalization import RunningObsNorm
+from recipes.builders.settle import SettleOnce
 from recipes.builders.vector_env import DropInfo, SyncGymEnv
 from torchrl_ue import AnnealedNormalScale
 
@@ -137,7 +137,7 @@ def make_collector(
         "compile_policy": compile_policy,
         "auto_register_policy_transforms": False,
         # each process that collects freezes its start-up heap after its first batch
-        "post_collect_hook": FreezeHeapOnce(),
+        "post_collect_hook": SettleOnce(),
     }
     workers = int(collector_cfg.workers)
     if workers == 1:

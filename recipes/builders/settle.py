@@ -20,7 +20,7 @@ def freeze_heap() -> None:
     gc.freeze()
 
 
-class FreezeHeapOnce:
+class SettleOnce:
     """:func:`freeze_heap` at the first call, nothing afterwards. As a collector's
     ``post_collect_hook`` it runs after the first batch of each process it runs in (each worker
     gets its own copy; by then the worker has built its env and compiled its policy); the

@@ -6,7 +6,7 @@ import pytest
 from omegaconf import OmegaConf
 
 from recipes.builders.factories import make_collector
-from recipes.builders.heap import FreezeHeapOnce
+from recipes.builders.settle import SettleOnce
 from tests.conftest import make_actor
 
 
@@ -18,7 +18,7 @@ def unfrozen():
 
 
 def test_the_hook_freezes_the_heap_at_its_first_call_only(unfrozen):
-    hook = FreezeHeapOnce()
+    hook = SettleOnce()
     assert gc.get_freeze_count() == 0
     hook(None)
     frozen = gc.get_freeze_count()
