@@ -1,13 +1,17 @@
-"""The start-up heap leaves Python's full collections: once per process, after its first batch."""
+"""A process settles once per run, after its first batch: its start-up heap leaves Python's full
+collections, and a collector worker's compiled policy checks only the guards between its traces."""
 
 import gc
 
 import pytest
+import torch
 from omegaconf import OmegaConf
+from torchrl.collectors import Collector
 
-from recipes.builders.factories import make_collector
+from recipes.builders.factories import make_collector, make_env, settle_hook
 from recipes.builders.settle import SettleOnce
 from tests.conftest import make_actor
+from torchrl_ue import UncertaintyGate
 
 
 @pytest.fixture
@@ -46,3 +50,66 @@ def test_the_recipe_collector_freezes_its_process_after_the_first_batch(unfrozen
         assert gc.get_freeze_count() <= frozen and len(later) == 5000
     finally:
         collector.shutdown()
+
+
+@pytest.fixture
+def default_stance():
+    yield
+    torch.compiler.set_stance("default")  # skip_guard_eval_unsafe back to False
+
+
+def test_narrowing_the_guards_sets_the_stance_once(monkeypatch):
+    calls = []
+    monkeypatch.setattr(torch.compiler, "set_stance", lambda *a, **k: calls.append((a, k)))
+    hook = SettleOnce(narrow_guards=True)
+    hook(None)
+    hook(None)
+    SettleOnce()(None)
+    assert calls == [(("default",), {"skip_guard_eval_unsafe": True})]
+    gc.unfreeze()
+
+
+def test_only_compiling_workers_narrow_their_guards():
+    assert settle_hook({"mode": None}, workers=2).narrow_guards
+    assert settle_hook({}, workers=2).narrow_guards  # TorchRL: a mapping compiles
+    assert not settle_hook(False, workers=2).narrow_guards
+    assert not settle_hook(None, workers=2).narrow_guards
+    # one worker collects in the trainer's process, whose gradient step compiles too
+    assert not settle_hook({"mode": None}, workers=1).narrow_guards
+
+
+def _compiled_gate_batches(hook) -> list:
+    """Three batches of a compiled gate in a one-process Collector, the actor's weights moved
+    in place between batches as an update moves them."""
+    actor = make_actor(distribution="tanh_normal", obs_dim=3, act_dim=1)
+    gate = UncertaintyGate(actor)
+    env = make_env("Pendulum-v1", 2, 50, seed=0)
+    collector = Collector(
+        env, gate, frames_per_batch=32, total_frames=96, compile_policy={"mode": None},
+        env_device="cpu", policy_device="cpu", storing_device="cpu",
+        auto_register_policy_transforms=False, post_collect_hook=hook,
+    )  # fmt: skip
+    collector.set_seed(0)
+    torch.manual_seed(0)
+    batches = []
+    try:
+        for batch in collector:
+            batches.append(batch.exclude("collector").clone())
+            with torch.no_grad():
+                for p in actor.parameters():
+                    p.mul_(1.05)
+                gate.tau.fill_(0.5)
+    finally:
+        collector.shutdown()
+    return batches
+
+
+def test_a_compiled_policy_collects_the_same_with_its_guards_narrowed(unfrozen, default_stance):
+    """After the first batch the compiled gate has seen every input it gets: checking only the
+    guards between its two traces changes no value (weights and threshold moving in place)."""
+    plain = _compiled_gate_batches(SettleOnce())
+    narrowed = _compiled_gate_batches(SettleOnce(narrow_guards=True))
+    assert len(plain) == len(narrowed) == 3
+    for a, b in zip(plain, narrowed, strict=True):
+        assert (a == b).all(), "the narrowed guards changed a collected value"
+    assert plain[2]["ue_explore"].float().mean() < 1  # tau moved: the gate gated

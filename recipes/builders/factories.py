@@ -111,6 +111,14 @@ def tracking_camera(name: str) -> dict[str, str]:
         env.close()
 
 
+def settle_hook(compile_policy, workers: int) -> SettleOnce:
+    """The collector's ``post_collect_hook``: each process that collects settles after its first
+    batch, its start-up heap frozen and, in a worker process whose one compiled thing is the
+    policy, only the guards that choose between the policy's traces checked (with one worker
+    the collector runs in the trainer's process, whose gradient step is compiled too)."""
+    return SettleOnce(narrow_guards=compile_policy not in (False, None) and workers > 1)
+
+
 def make_collector(
     env_cfg, collector_cfg, policy, *, total_frames: int, postproc, seed: int, compile_policy=False
 ):
@@ -136,10 +144,9 @@ def make_collector(
         "storing_device": "cpu",
         "compile_policy": compile_policy,
         "auto_register_policy_transforms": False,
-        # each process that collects freezes its start-up heap after its first batch
-        "post_collect_hook": SettleOnce(),
     }
     workers = int(collector_cfg.workers)
+    kwargs["post_collect_hook"] = settle_hook(compile_policy, workers)
     if workers == 1:
         # seeded at construction too: the Collector resets its env before set_seed runs
         collector = Collector(partial(make, seed=seed), policy, **kwargs)
