@@ -21,6 +21,8 @@ compile:               # torch.compile, as in TorchRL's sota ppo_mujoco.py (docs
   policy: false        # the collector's policy (the collector's compile_policy)
   loss: false          # the loss module's forward alone (inside compile.step: leave it false)
   mode: null           # torch.compile mode (null: the default)
+  narrow_guards: true  # once each process's compiled code has met all its inputs (a worker: its first batch; the
+                       # trainer: its second iteration), check only the guards between its traces (docs/performance.md)
 
 collector:
   frames_per_batch: 2048     # T_u, the update interval

@@ -239,6 +239,7 @@ def _train(begun: lifecycle.RunStart) -> None:
         postproc=guarded_schedule,
         seed=cfg.seed + progress.iteration,  # a resumed run does not replay the same env seeds
         compile_policy=compile_kwargs if cfg.compile.policy else False,
+        narrow_guards=cfg.compile.narrow_guards,
     )
 
     # the same test episodes at every evaluation, over eval.workers processes
@@ -267,10 +268,13 @@ def _train(begun: lifecycle.RunStart) -> None:
         )
 
     # ---- training loop ------------------------------------------------------------------
-    with begun.training(progress, collector.shutdown, test_episodes.close) as bar:
+    # the models, the compiled step and the collector exist after the first iteration, and
+    # whatever this process compiles has met every input it gets after the second (a compiled
+    # GAE re-traces at the second batch); the stance is restored when the loop ends
+    settle = SettleOnce(narrow_guards=cfg.compile.narrow_guards)
+    with begun.training(progress, collector.shutdown, test_episodes.close) as bar, settle:
         tick = resumed = progress.started  # resumed: when the loop went back to the collector
-        # the models, the compiled step and the collector exist after the first iteration
-        freeze_after_first_iteration = SettleOnce()
+        iterations_here = 0
         torch.set_num_threads(cfg.threads.collect)
         for data in collector:
             collected = time.perf_counter()
@@ -343,7 +347,9 @@ def _train(begun: lifecycle.RunStart) -> None:
                     optim=optim.state_dict(),
                 )
                 save_checkpoint(run_dir / CHECKPOINT, state)
-            freeze_after_first_iteration(data)
+            iterations_here += 1
+            if iterations_here == 2:
+                settle(data)
             torch.set_num_threads(cfg.threads.collect)
             resumed = time.perf_counter()
     print(next_commands(run_dir, logs=run_dir / "logs"))

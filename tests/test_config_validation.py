@@ -31,6 +31,12 @@ BAD_CONFIGS = [
         "compile.loss=True is invalid: false with compile.step=true",
     ),
     (["compile.advantage=1"], "compile.advantage=1 is invalid: true or false"),
+    (["compile.narrow_guards=1"], "compile.narrow_guards=1 is invalid: true or false"),
+    (
+        ["objective=klpen_ppo", "compile.step=true"],
+        "compile.step=True is invalid: false with objective=klpen_ppo",
+    ),
+    (["objective=klpen_ppo", "compile.loss=true"], "compile.loss=True is invalid: false with"),
     (["collector.total_frames=100"], "at least collector.frames_per_batch (256)"),
     (
         ["env.name=Walker2d-v99"],

@@ -298,10 +298,15 @@ def test_each_compile_key_compiles_its_part_and_nothing_else(
         seen.add({"gradients": "step", "GAE": "advantage", "ClipPPOLoss": "loss"}.get(name, name))
         return target
 
+    compile_for_real = torch.compile
     monkeypatch.setattr(torch, "compile", spy)
     code, stderr = run_in_process(recipe_module, tmp_path, "collector.total_frames=512", *keys)
     assert code in (0, None), stderr[-2000:]
     assert seen == compiled
+    # the run narrowed its guards after its second iteration and restored them at its end: what
+    # this process compiles next (a sweep's next job) recompiles as usual
+    fresh = compile_for_real(lambda x: x - 1, backend="eager")
+    assert fresh(torch.zeros(2)).shape == (2,) and fresh(torch.zeros(3)).shape == (3,)
 
 
 COMPILE_COMMON = ("collector.total_frames=512", "optim.anneal_lr=true")
@@ -333,6 +338,35 @@ def test_compiled_update_trains_like_the_eager_one(tmp_path, eager_run, compiled
         assert float(a["lr"]) == pytest.approx(float(b["lr"]), rel=1e-6)
     assert float(eager[1]["lr"]) == pytest.approx(3e-4 * (1 - 256 / 512))
     assert eager[0]["train_return"] == compiled[0]["train_return"]
+
+
+@pytest.mark.xdist_group("compiled_update")
+@pytest.mark.parametrize(
+    "compiled_keys",
+    [
+        # the standard shape: step and policy compiled, two workers, an evaluation before the
+        # trainer settles (it adds to tensordict's tensorclass memo, which a guard of the
+        # step counts)
+        ("compile.step=true", "compile.policy=true", "collector.workers=2"),
+        ("compile.step=true", "objective=a2c"),  # another loss
+    ],
+    ids=["step+policy", "a2c"],
+)
+def test_narrowed_guards_change_no_value(tmp_path, compiled_keys):
+    """From the trainer's third iteration (a worker's second batch) the compiled code checks
+    only the guards between its traces: the run is the same as with every guard checked."""
+    runs = {}
+    for narrow in ("true", "false"):
+        run_recipe(tmp_path / narrow, "optim.anneal_lr=true", "collector.total_frames=1024",
+                   f"compile.narrow_guards={narrow}", *compiled_keys)  # fmt: skip
+        runs[narrow] = [
+            {k: v for k, v in row.items() if k not in TIME_COLUMNS}
+            for row in read_csv(tmp_path / narrow / "metrics.csv")
+        ]
+    assert len(runs["true"]) == 4 and runs["true"] == runs["false"]
+    assert runs["true"][3]["lr"] != runs["true"][2]["lr"]  # annealed after the trainer settled
+    tests = [read_csv(tmp_path / narrow / "test.csv") for narrow in ("true", "false")]
+    assert len(tests[0]) == 2 and tests[0] == tests[1]
 
 
 @pytest.mark.parametrize("task", ["hopper", "walker2d", "halfcheetah", "ant", "humanoid"])

@@ -58,15 +58,37 @@ def default_stance():
     torch.compiler.set_stance("default")  # skip_guard_eval_unsafe back to False
 
 
-def test_narrowing_the_guards_sets_the_stance_once(monkeypatch):
+def _recompiles(fn) -> bool:
+    """Whether ``fn`` can still be compiled for a second input shape (a recompilation), which
+    the narrowed stance refuses."""
+    try:
+        fn(torch.zeros(3))
+    except RuntimeError as err:
+        assert "skip_guard_eval_unsafe" in str(err)
+        return False
+    return True
+
+
+def test_narrowing_the_guards_once_and_restoring_the_stance(unfrozen, default_stance):
     calls = []
-    monkeypatch.setattr(torch.compiler, "set_stance", lambda *a, **k: calls.append((a, k)))
-    hook = SettleOnce(narrow_guards=True)
-    hook(None)
-    hook(None)
-    SettleOnce()(None)
+    stance = torch.compiler.set_stance
+
+    def recording(*args, **kwargs):
+        calls.append((args, kwargs))
+        return stance(*args, **kwargs)
+
+    fn = torch.compile(lambda x: x * 2, backend="eager")
+    fn(torch.zeros(2))
+    with SettleOnce(narrow_guards=True) as hook, pytest.MonkeyPatch.context() as patch:
+        patch.setattr(torch.compiler, "set_stance", recording)
+        hook(None)
+        hook(None)
+        assert not _recompiles(fn)  # narrowed: a new input shape is refused, not run stale
+    assert _recompiles(fn)  # the stance as it was before the block
     assert calls == [(("default",), {"skip_guard_eval_unsafe": True})]
-    gc.unfreeze()
+    with SettleOnce() as hook:
+        hook(None)
+        assert _recompiles(torch.compile(lambda x: x + 1, backend="eager"))
 
 
 def test_only_compiling_workers_narrow_their_guards():

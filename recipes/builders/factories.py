@@ -111,16 +111,26 @@ def tracking_camera(name: str) -> dict[str, str]:
         env.close()
 
 
-def settle_hook(compile_policy, workers: int) -> SettleOnce:
+def settle_hook(compile_policy, workers: int, narrow_guards: bool = True) -> SettleOnce:
     """The collector's ``post_collect_hook``: each process that collects settles after its first
-    batch, its start-up heap frozen and, in a worker process whose one compiled thing is the
-    policy, only the guards that choose between the policy's traces checked (with one worker
-    the collector runs in the trainer's process, whose gradient step is compiled too)."""
-    return SettleOnce(narrow_guards=compile_policy not in (False, None) and workers > 1)
+    batch, its start-up heap frozen and, with ``narrow_guards``, in a worker process whose one
+    compiled thing is the policy, only the guards that choose between the policy's traces
+    checked (with one worker the collector runs in the trainer's process, which settles
+    itself)."""
+    compiled = compile_policy not in (False, None)
+    return SettleOnce(narrow_guards=narrow_guards and compiled and workers > 1)
 
 
 def make_collector(
-    env_cfg, collector_cfg, policy, *, total_frames: int, postproc, seed: int, compile_policy=False
+    env_cfg,
+    collector_cfg,
+    policy,
+    *,
+    total_frames: int,
+    postproc,
+    seed: int,
+    compile_policy=False,
+    narrow_guards: bool = True,
 ):
     """A ``Collector`` over one vector env, or a ``MultiSyncCollector`` over
     ``collector.workers`` processes, each with its own ``env.num_envs`` vector env.
@@ -146,7 +156,7 @@ def make_collector(
         "auto_register_policy_transforms": False,
     }
     workers = int(collector_cfg.workers)
-    kwargs["post_collect_hook"] = settle_hook(compile_policy, workers)
+    kwargs["post_collect_hook"] = settle_hook(compile_policy, workers, narrow_guards)
     if workers == 1:
         # seeded at construction too: the Collector resets its env before set_seed runs
         collector = Collector(partial(make, seed=seed), policy, **kwargs)

@@ -8,14 +8,16 @@ inductor's compiled graphs). Python's cyclic collector traverses all of them in 
 generation that later collections skip; whatever the run makes afterwards is collected as
 before, and frozen objects are still freed when their last reference goes.
 
-A collector worker's compiled policy has, by the end of its first batch, been traced for
-every input it will get: the first step's (the env's reset) and every later step's (the same
-keys, shapes and dtypes each step, partial resets written in place). From then on Dynamo's
-guard checks on each call only re-confirm that, so a worker may evaluate just the guards that
+Compiled code, once it has met every input its process will give it, needs its guards only to
+choose between its traces: a collector worker's policy after the worker's first batch (the first
+step's input, the env's reset, and every later step's: the same keys, shapes and dtypes, partial
+resets written in place), the trainer's gradient step (and GAE, which re-traces at the second
+batch) after its second iteration (the same minibatch shapes every epoch, the learning rate and
+the weights changed in place). From then on such a process may evaluate just the guards that
 tell its traces apart (``torch.compiler.set_stance(skip_guard_eval_unsafe=True)``, whose
-documentation states exactly this condition: warmed up on all the inputs, no recompilation
-needed afterwards). Not in a process that compiles anything else: the recipe's gradient step
-re-traces under it (``docs/performance.md``).
+documentation states this very condition: warmed up on all the inputs, no recompilation needed
+afterwards); ``tests/test_settle.py`` and ``tests/test_recipe.py`` check that runs with and
+without it are the same bit for bit.
 """
 
 from __future__ import annotations
@@ -31,10 +33,12 @@ def freeze_heap() -> None:
     gc.freeze()
 
 
-def narrow_compiled_guards() -> None:
+def narrow_compiled_guards():
     """From now on this process's compiled code checks only the guards that choose between
-    its traces (``torch.compiler.set_stance``'s ``skip_guard_eval_unsafe``)."""
-    torch.compiler.set_stance("default", skip_guard_eval_unsafe=True)
+    its traces (``torch.compiler.set_stance``'s ``skip_guard_eval_unsafe``; a recompilation
+    under it raises). Returns the stance as a context manager whose exit restores the one
+    before."""
+    return torch.compiler.set_stance("default", skip_guard_eval_unsafe=True)
 
 
 class SettleOnce:
@@ -43,20 +47,33 @@ class SettleOnce:
 
     As a collector's ``post_collect_hook`` it runs after the first batch of each process it runs
     in (each worker gets its own copy; by then the worker has built its env and traced its
-    policy); the trainer calls its own after its first iteration.
+    policy); the trainer calls its own after its second iteration.
+
+    As a context manager it restores, on exit, the compiler stance it found: a run that
+    narrowed the guards leaves none narrowed for what its process compiles next (the next job
+    of a sweep run in one process).
 
     Args:
-        narrow_guards (bool, optional): for a collector worker that compiles its policy and
-            nothing else. Defaults to ``False``.
+        narrow_guards (bool, optional): for a process whose compiled code has, by the call,
+            met every input it will get. Defaults to ``False``.
     """
 
     def __init__(self, *, narrow_guards: bool = False) -> None:
         self.narrow_guards = narrow_guards
         self.done = False
+        self._stance = None  # the narrowed stance, to exit
 
     def __call__(self, batch) -> None:
         if not self.done:
             self.done = True
             freeze_heap()
             if self.narrow_guards:
-                narrow_compiled_guards()
+                self._stance = narrow_compiled_guards()
+
+    def __enter__(self) -> SettleOnce:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        stance, self._stance = self._stance, None
+        if stance is not None:
+            stance.__exit__(*exc)

@@ -85,6 +85,15 @@ def validate(cfg: DictConfig) -> None:
     device(cfg, "device")
     for part in COMPILE_KEYS:
         boolean(cfg, f"compile.{part}")
+    boolean(cfg, "compile.narrow_guards")
+    for part in ("step", "loss"):  # the parts that hold the loss's forward
+        if get(cfg, "loss.name") == "klpen_ppo" and get(cfg, f"compile.{part}"):
+            raise ConfigError(
+                f"compile.{part}",
+                True,
+                "false with objective=klpen_ppo (KLPENPPOLoss rescales its KL coefficient in "
+                "place through .data in its forward, which torch.compile cannot keep in a graph)",
+            )
     if get(cfg, "compile.step") and get(cfg, "compile.loss"):
         raise ConfigError(
             "compile.loss",
