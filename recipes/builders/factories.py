@@ -139,7 +139,9 @@ def make_collector(
     update ``collector.update_policy_weights_()`` carries the weights, the gate's
     threshold and snapshot, the annealed std and the normalisation statistics to
     the collector's copy of the policy (a no-op where that copy is the policy
-    itself: one process, one device).
+    itself: one process, one device). With ``narrow_guards`` and a compiled policy, each
+    worker checks only the guards between the policy's traces after its first batch
+    (:func:`settle_hook`).
     """
     make = partial(make_env, env_cfg.name, env_cfg.num_envs, env_cfg.max_episode_steps)
     batch = int(collector_cfg.frames_per_batch)
