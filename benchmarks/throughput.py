@@ -478,7 +478,8 @@ def floors_table(setting: str, name: str, ours: list[Run]) -> list[str]:
         "",
         f"Floors: collection, one worker's {floors['frames']:,} frames at the raw stepping rate "
         f"of its {floors['envs']} envs; epochs, the {floors['step_kind']} step over ready minibatches "
-        f"(`benchmarks/update.py --json`), {floors['steps']} steps.",
+        f"(`benchmarks/update.py --json`), {floors['steps']} steps"
+        + (", its guards narrowed as a run's are." if floors.get("narrowed_guards") else "."),
     ]
 
 
@@ -542,6 +543,7 @@ def run_setting(setting: str, args, workdir: Path, has_sb3: bool) -> list[str]:
         floors["step"].append(both["step_ms"] / 1e3)
         floors["loop"].append(both["loop_ms"] / 1e3)
         floors["steps"] = both["steps"]
+        floors["narrowed_guards"] = both.get("narrowed_guards", False)
     whole: dict[str, list[Run]] = {}
     entrants = [(n, r) for n, r in contenders.items() if not n.startswith("raw")]
     for i in range(args.whole_repeats if args.whole_frames else 0):

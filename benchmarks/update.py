@@ -28,7 +28,9 @@ Rows, each over ``--updates`` updates after one warm-up update (where a compile 
 in one process, and whether their parameters stayed bit-identical.
 
 ``--json`` prints one JSON line instead: the compiled step's and the recipe loop's ms per
-update (``benchmarks/throughput.py`` reads it); ``--eager`` makes that step the eager one.
+update (``benchmarks/throughput.py`` reads it); ``--eager`` makes that step the eager one. After
+their compiles both are timed with the guards narrowed, as a run's trainer times them from its
+third iteration (``compile.narrow_guards``); ``--all-guards`` times them with every guard.
 
 Prints milliseconds per update, median over updates, and the warm-up update's seconds.
 """
@@ -36,6 +38,7 @@ Prints milliseconds per update, median over updates, and the warm-up update's se
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import statistics
 import time
@@ -45,6 +48,7 @@ from hydra import compose, initialize_config_dir
 from tensordict import TensorDict
 
 from recipes.builders.factories import make_loss, make_models, resolve_device
+from recipes.builders.settle import narrow_compiled_guards
 from recipes.builders.update import (
     make_optimizer,
     make_update,
@@ -246,13 +250,16 @@ def loop_against_step(args, device, sync) -> dict[str, float]:
     timed(step, ready, 1, sync)  # the compile first
     timed(lambda _: loop(), [None], 1, sync)
     steps, loops = [], []
-    for _ in range(args.updates):  # alternating: a drifting machine favours neither
-        steps += timed(step, ready, 1, sync)[1]
-        loops += timed(lambda _: loop(), [None], 1, sync)[1]
+    narrowed = not args.all_guards and not args.eager
+    with narrow_compiled_guards() if narrowed else contextlib.nullcontext():
+        for _ in range(args.updates):  # alternating: a drifting machine favours neither
+            steps += timed(step, ready, 1, sync)[1]
+            loops += timed(lambda _: loop(), [None], 1, sync)[1]
     return {
         "steps": len(ready),
         "step_ms": 1e3 * statistics.median(steps),
         "loop_ms": 1e3 * statistics.median(loops),
+        "narrowed_guards": narrowed,
     }
 
 
@@ -292,6 +299,9 @@ def main() -> None:
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--json", action="store_true", help="only the loop against the step")
     parser.add_argument("--eager", action="store_true", help="--json with the eager step")
+    parser.add_argument(
+        "--all-guards", action="store_true", help="--json checking every guard of the step"
+    )
     parser.add_argument(
         "--whole", action="store_true", help="compile.step against the whole step compiled"
     )
