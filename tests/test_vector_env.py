@@ -33,9 +33,10 @@ def venv(name: str, n: int, horizon: int, mode=AutoresetMode.DISABLED) -> SyncVe
 
 
 def reference(name: str, n: int, horizon: int) -> TransformedEnv:
-    """The stack SyncGymEnv replaces."""
+    """The stack SyncGymEnv replaces (on the CPU, as gymnasium's arrays are)."""
     return TransformedEnv(
-        GymWrapper(venv(name, n, horizon)), Compose(DoubleToFloat(), StepCounter(), RewardSum())
+        GymWrapper(venv(name, n, horizon), device="cpu"),
+        Compose(DoubleToFloat(), StepCounter(), RewardSum()),
     )
 
 
@@ -60,7 +61,7 @@ def test_same_specs_and_same_rollout_with_partial_resets_as_the_torchrl_stack(na
     expected_env.set_seed(3)
     env = make_env(name, n, horizon, seed=3)  # the recipe's: SyncGymEnv over DropInfo sub-envs
     assert isinstance(env, SyncGymEnv)
-    for attr in (*SPECS, "full_state_spec"):
+    for attr in ("device", *SPECS, "full_state_spec"):
         assert getattr(env, attr) == getattr(expected_env, attr), attr
     g = torch.Generator().manual_seed(0)
     # large actions, beyond the bounds: gymnasium must get them unclipped, as from GymWrapper
@@ -69,6 +70,7 @@ def test_same_specs_and_same_rollout_with_partial_resets_as_the_torchrl_stack(na
     assert int(got["next", "done"].sum()) > 2 * n  # several partial resets, at different steps
     assert got["next", "truncated"].any()  # the horizon reached (Walker2d also falls)
     assert set(got.keys(True, True)) == set(expected.keys(True, True))
+    assert got.device == expected.device == torch.device("cpu")
     for key in expected.keys(True, True):
         assert got[key].dtype == expected[key].dtype, key
         assert torch.equal(got[key], expected[key]), key

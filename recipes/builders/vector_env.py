@@ -94,7 +94,9 @@ class SyncGymEnv(EnvBase):
             name, kind = next(iter(unsupported.items()))
             raise ValueError(f"SyncGymEnv needs a Box {name} space, got {kind}.")
         n = venv.num_envs
-        super().__init__(batch_size=torch.Size([n]))
+        # gymnasium's arrays live on the CPU: saying so spares the collector a device cast of
+        # each step's data (its env, policy and storing devices are then one)
+        super().__init__(batch_size=torch.Size([n]), device="cpu")
         self.venv = venv
         column = (n, 1)
         self.observation_spec = Composite(
@@ -135,6 +137,7 @@ class SyncGymEnv(EnvBase):
                 "episode_reward": tensordict.get("episode_reward") + reward,
             },
             batch_size=self.batch_size,
+            device=self.device,
         )
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
@@ -154,6 +157,7 @@ class SyncGymEnv(EnvBase):
                 "truncated": zeros.clone(),
             },
             batch_size=self.batch_size,
+            device=self.device,
         )
 
     def render(self) -> np.ndarray:
