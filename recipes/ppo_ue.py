@@ -29,7 +29,9 @@ if (
     # trainer's threads or open files. Set only when run as a script in a process that has not
     # chosen a start method yet (importing TorchRL chooses spawn): an importer keeps its own.
     multiprocessing.set_start_method("forkserver")
-    multiprocessing.set_forkserver_preload(["recipes.builders.factories"])
+    # pandas too: each worker's Collector imports it (TorchRL's zero-filled buffers go through
+    # tensordict's TensorDict.from_any, which imports pandas wherever it is installed)
+    multiprocessing.set_forkserver_preload(["recipes.builders.factories", "pandas"])
     if available_cores() > 1 and not {"-m", "--multirun"} & set(sys.argv[1:]):
         # a single run on several cores gets several workers by default: the server starts
         # now and imports on another core while this process imports, so the workers are
