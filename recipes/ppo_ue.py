@@ -276,9 +276,8 @@ def _train(begun: lifecycle.RunStart) -> None:
     settle = SettleOnce(narrow_guards=cfg.compile.narrow_guards)
     with begun.training(progress, collector.shutdown, test_episodes.close) as bar, settle:
         tick = resumed = progress.started  # resumed: when the loop went back to the collector
-        iterations_here = 0
         torch.set_num_threads(cfg.threads.collect)
-        for data in collector:
+        for here, data in enumerate(collector, start=1):  # here: this process's iterations
             collected = time.perf_counter()
             torch.set_num_threads(cfg.threads.train)
             progress.advance(data.numel())
@@ -349,8 +348,7 @@ def _train(begun: lifecycle.RunStart) -> None:
                     optim=optim.state_dict(),
                 )
                 save_checkpoint(run_dir / CHECKPOINT, state)
-            iterations_here += 1
-            if iterations_here == 2:
+            if here == 2:
                 settle(data)
             torch.set_num_threads(cfg.threads.collect)
             resumed = time.perf_counter()
