@@ -18,7 +18,7 @@ threads:               # torch.set_num_threads per phase (docs/performance.md)
 compile:               # torch.compile, as in TorchRL's sota ppo_mujoco.py (docs/performance.md)
   step: false          # the gradient step: loss forward, backward, both clips (Adam's fused step stays eager)
   advantage: false     # the GAE module
-  policy: false        # the collector's policy (the collector's compile_policy)
+  policy: false        # the collector's policy, on the entries it reads (recipes/builders/compiled_policy.py)
   loss: false          # the loss module's forward alone (inside compile.step: leave it false)
   mode: null           # torch.compile mode (null: the default)
   narrow_guards: true  # once each process's compiled code has met all its inputs (a worker: its first batch; the

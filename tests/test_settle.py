@@ -8,6 +8,7 @@ import torch
 from omegaconf import OmegaConf
 from torchrl.collectors import Collector
 
+from recipes.builders.compiled_policy import CompiledOnInputs
 from recipes.builders.factories import make_collector, make_env, settle_hook
 from recipes.builders.settle import SettleOnce
 from tests.conftest import make_actor
@@ -101,13 +102,13 @@ def test_only_compiling_workers_narrow_their_guards():
 
 
 def _compiled_gate_batches(hook) -> list:
-    """Three batches of a compiled gate in a one-process Collector, the actor's weights moved
-    in place between batches as an update moves them."""
+    """Three batches of a compiled gate (compiled as the recipe compiles it) in a one-process
+    Collector, the actor's weights moved in place between batches as an update moves them."""
     actor = make_actor(distribution="tanh_normal", obs_dim=3, act_dim=1)
     gate = UncertaintyGate(actor)
     env = make_env("Pendulum-v1", 2, 50, seed=0)
     collector = Collector(
-        env, gate, frames_per_batch=32, total_frames=96, compile_policy={"mode": None},
+        env, CompiledOnInputs(gate, mode=None), frames_per_batch=32, total_frames=96,
         env_device="cpu", policy_device="cpu", storing_device="cpu",
         auto_register_policy_transforms=False, post_collect_hook=hook,
     )  # fmt: skip
@@ -128,7 +129,7 @@ def _compiled_gate_batches(hook) -> list:
 
 def test_a_compiled_policy_collects_the_same_with_its_guards_narrowed(unfrozen, default_stance):
     """After the first batch the compiled gate has seen every input it gets: checking only the
-    guards between its two traces changes no value (weights and threshold moving in place)."""
+    guards between its traces changes no value (weights and threshold moving in place)."""
     plain = _compiled_gate_batches(SettleOnce())
     narrowed = _compiled_gate_batches(SettleOnce(narrow_guards=True))
     assert len(plain) == len(narrowed) == 3

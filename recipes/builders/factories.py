@@ -20,6 +20,7 @@ from torchrl.envs.utils import ExplorationType
 from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import A2CLoss, ClipPPOLoss, KLPENPPOLoss, ReinforceLoss
 
+from recipes.builders.compiled_policy import CompiledOnInputs
 from recipes.builders.normalization import RunningObsNorm
 from recipes.builders.settle import SettleOnce
 from recipes.builders.vector_env import DropInfo, SyncGymEnv
@@ -144,6 +145,9 @@ def make_collector(
     (:func:`settle_hook`).
     """
     make = partial(make_env, env_cfg.name, env_cfg.num_envs, env_cfg.max_episode_steps)
+    if compile_policy not in (False, None):  # compiled on what it reads: one trace a process
+        options = compile_policy if isinstance(compile_policy, dict) else {}
+        policy = CompiledOnInputs(policy, **options)
     batch = int(collector_cfg.frames_per_batch)
     kwargs = {
         "frames_per_batch": batch,
@@ -154,7 +158,6 @@ def make_collector(
         "env_device": "cpu",
         "policy_device": "cpu",
         "storing_device": "cpu",
-        "compile_policy": compile_policy,
         "auto_register_policy_transforms": False,
     }
     workers = int(collector_cfg.workers)

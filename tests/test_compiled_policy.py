@@ -1,0 +1,116 @@
+"""The recipe's compiled policy (``compile.policy``): the gate compiled on the entries it reads
+collects what TorchRL's ``Collector(compile_policy=...)`` collects, tracing once."""
+
+from __future__ import annotations
+
+import pickle
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.collectors import Collector
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from recipes.builders.compiled_policy import CompiledOnInputs
+from recipes.builders.factories import make_env
+from tests.conftest import make_actor, perturb_
+from torchrl_ue import UncertaintyGate
+
+FRAMES, BATCHES = 32, 3
+
+
+def moved_gate(seed: int = 0) -> UncertaintyGate:
+    """A gate whose actor moved from its snapshot (real ratios) and a threshold that splits
+    the states."""
+    torch.manual_seed(seed)
+    gate = UncertaintyGate(make_actor(distribution="tanh_normal", obs_dim=3, act_dim=1))
+    perturb_(gate.actor, 0.1, seed=seed)
+    gate.tau.fill_(0.5)
+    return gate
+
+
+def collect(policy, gate, **kwargs) -> list:
+    """Three batches of a one-process Collector on two Pendulums, the actor moved in place
+    between batches as an update moves it."""
+    collector = Collector(
+        make_env("Pendulum-v1", 2, 50, seed=0), policy, frames_per_batch=FRAMES,
+        total_frames=FRAMES * BATCHES, env_device="cpu", policy_device="cpu",
+        storing_device="cpu", auto_register_policy_transforms=False, **kwargs,
+    )  # fmt: skip
+    collector.set_seed(0)
+    torch.manual_seed(0)
+    batches = []
+    try:
+        for batch in collector:
+            batches.append(batch.exclude("collector").clone())
+            perturb_(gate.actor, 0.05, seed=len(batches))
+    finally:
+        collector.shutdown()
+    return batches
+
+
+def counting_backend(graphs: list):
+    """A ``torch.compile`` backend that runs each traced graph as it is and counts them."""
+
+    def backend(gm, example_inputs):
+        graphs.append(gm)
+        return gm.forward
+
+    return backend
+
+
+def assert_same(got: list, expected: list) -> None:
+    assert len(got) == len(expected) == BATCHES
+    for k, (a, b) in enumerate(zip(got, expected)):
+        assert set(a.keys(True, True)) == set(b.keys(True, True))
+        for key in b.keys(True, True):
+            assert torch.equal(a[key], b[key]), f"batch {k}: {key} differs"
+
+
+def test_it_collects_what_the_collectors_compile_policy_collects():
+    gate = moved_gate()
+    expected = collect(gate, gate, compile_policy={"mode": None})
+    gate = moved_gate()
+    got = collect(CompiledOnInputs(gate, mode=None), gate)
+    assert_same(got, expected)
+    explore = torch.cat([b["ue_explore"].flatten() for b in got])
+    assert explore.any() and not explore.all()  # gated for real: some states take the mean
+
+
+@pytest.mark.filterwarnings("ignore:UncertaintyGate has collected")  # no scheduler here
+def test_it_traces_the_gate_once_where_the_collector_traces_it_twice():
+    ours, theirs = [], []
+    gate = moved_gate()
+    got = collect(CompiledOnInputs(gate, backend=counting_backend(ours)), gate)
+    gate = moved_gate()
+    collect(gate, gate, compile_policy={"backend": counting_backend(theirs)})
+    # the reset's carrier lacks the policy's outputs, every later step's carries them
+    assert len(ours) == 1 and len(theirs) == 2
+    gate = moved_gate()
+    assert_same(got, collect(gate, gate))  # the traced graph computes what the eager gate does
+
+
+def test_it_registers_the_collector_with_the_gate_and_pickles_without_its_compiled_code():
+    gate = moved_gate()
+    policy = CompiledOnInputs(gate, backend="eager")
+    collector = Collector(
+        make_env("Pendulum-v1", 2, 50, seed=0), policy, frames_per_batch=FRAMES,
+        total_frames=FRAMES, auto_register_policy_transforms=False,
+    )  # fmt: skip
+    try:
+        assert gate.frames_per_batch() == FRAMES  # the gate's one unscheduled-gate warning
+        next(iter(collector))
+    finally:
+        collector.shutdown()
+    assert policy.compiled is not None
+    copy = pickle.loads(pickle.dumps(policy))
+    assert copy.compiled is None  # each process compiles its own
+    obs = TensorDict({"observation": torch.randn(4, 3)}, batch_size=[4])
+    with set_exploration_type(ExplorationType.RANDOM):
+        torch.manual_seed(1)
+        a = policy(obs.clone())
+        torch.manual_seed(1)
+        b = copy(obs.clone())
+    assert set(a.keys()) == {"observation", *gate.out_keys}
+    for key in gate.out_keys:
+        assert torch.equal(a[key], b[key])
