@@ -19,6 +19,15 @@ from torchrl_ue import UncertaintyGate
 FRAMES, BATCHES = 32, 3
 
 
+@pytest.fixture(autouse=True)
+def fresh_compiler():
+    """Each test compiles the gate's ``forward`` with backends of its own, each a cache entry
+    of that one code object: cleared after the test, so that later tests in the process meet
+    Dynamo's recompile limit no sooner than they would without these."""
+    yield
+    torch.compiler.reset()
+
+
 def moved_gate(seed: int = 0) -> UncertaintyGate:
     """A gate whose actor moved from its snapshot (real ratios) and a threshold that splits
     the states."""
