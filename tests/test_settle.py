@@ -6,13 +6,12 @@ import gc
 import pytest
 import torch
 from omegaconf import OmegaConf
-from torchrl.collectors import Collector
 
 from recipes.builders.compiled_policy import CompiledOnInputs
-from recipes.builders.factories import make_collector, make_env, settle_hook
+from recipes.builders.factories import make_collector, settle_hook
 from recipes.builders.settle import SettleOnce
 from tests.conftest import make_actor
-from torchrl_ue import UncertaintyGate
+from tests.test_compiled_policy import collect, moved_gate
 
 
 @pytest.fixture
@@ -102,29 +101,10 @@ def test_only_compiling_workers_narrow_their_guards():
 
 
 def _compiled_gate_batches(hook) -> list:
-    """Three batches of a compiled gate (compiled as the recipe compiles it) in a one-process
-    Collector, the actor's weights moved in place between batches as an update moves them."""
-    actor = make_actor(distribution="tanh_normal", obs_dim=3, act_dim=1)
-    gate = UncertaintyGate(actor)
-    env = make_env("Pendulum-v1", 2, 50, seed=0)
-    collector = Collector(
-        env, CompiledOnInputs(gate, mode=None), frames_per_batch=32, total_frames=96,
-        env_device="cpu", policy_device="cpu", storing_device="cpu",
-        auto_register_policy_transforms=False, post_collect_hook=hook,
-    )  # fmt: skip
-    collector.set_seed(0)
-    torch.manual_seed(0)
-    batches = []
-    try:
-        for batch in collector:
-            batches.append(batch.exclude("collector").clone())
-            with torch.no_grad():
-                for p in actor.parameters():
-                    p.mul_(1.05)
-                gate.tau.fill_(0.5)
-    finally:
-        collector.shutdown()
-    return batches
+    """Three batches of a gate compiled as the recipe compiles it, in a one-process Collector
+    (``tests/test_compiled_policy.py``'s), the actor moved in place between batches."""
+    gate = moved_gate()
+    return collect(CompiledOnInputs(gate, mode=None), gate, post_collect_hook=hook)
 
 
 def test_a_compiled_policy_collects_the_same_with_its_guards_narrowed(unfrozen, default_stance):
