@@ -3,6 +3,7 @@ collects what TorchRL's ``Collector(compile_policy=...)`` collects, tracing once
 
 from __future__ import annotations
 
+import copy
 import pickle
 
 import pytest
@@ -99,7 +100,7 @@ def test_it_traces_the_gate_once_where_the_collector_traces_it_twice():
     assert_same(got, collect(gate, gate))  # the traced graph computes what the eager gate does
 
 
-def test_it_registers_the_collector_with_the_gate_and_pickles_without_its_compiled_code():
+def test_it_registers_the_collector_with_the_gate_and_copies_without_its_compiled_code():
     gate = moved_gate()
     policy = CompiledOnInputs(gate, backend="eager")
     collector = Collector(
@@ -112,14 +113,16 @@ def test_it_registers_the_collector_with_the_gate_and_pickles_without_its_compil
     finally:
         collector.shutdown()
     assert policy.compiled is not None
-    copy = pickle.loads(pickle.dumps(policy))
-    assert copy.compiled is None  # each process compiles its own
+    copied = pickle.loads(pickle.dumps(policy))
+    assert copied.compiled is None  # each process compiles its own
+    # nor does a copy call the original's compiled code (a collector's copy on another device)
+    assert copy.deepcopy(policy).compiled is None
     obs = TensorDict({"observation": torch.randn(4, 3)}, batch_size=[4])
     with set_exploration_type(ExplorationType.RANDOM):
         torch.manual_seed(1)
         a = policy(obs.clone())
         torch.manual_seed(1)
-        b = copy(obs.clone())
+        b = copied(obs.clone())
     assert set(a.keys()) == {"observation", *gate.out_keys}
     for key in gate.out_keys:
         assert torch.equal(a[key], b[key])
