@@ -28,8 +28,11 @@ import torch
 
 
 def freeze_heap() -> None:
-    """Collects what start-up left behind, then freezes every object that remains."""
-    gc.collect()
+    """Freezes every object the process holds, without a collection first: a full collection
+    there traverses the whole heap (0.3-0.5 s, in a collector worker on the way to its first
+    batch) to free a few thousand unreachable objects (in ``experiment=standard`` 3,904 in a
+    worker and 9,403 in the trainer, in the main job 20 and 18,955; the resident memory the
+    same after), which stay in the frozen generation instead (``docs/performance.md``)."""
     gc.freeze()
 
 
