@@ -57,8 +57,8 @@ from recipes.builders.factories import (
     make_models,
     resolve_device,
     scale_schedule,
+    trainer_settle,
 )
-from recipes.builders.settle import SettleOnce
 from recipes.builders.update import (
     make_optimizer,
     make_update,
@@ -273,7 +273,9 @@ def _train(begun: lifecycle.RunStart) -> None:
     # the models, the compiled step and the collector exist after the first iteration, and
     # whatever this process compiles has met every input it gets after the second (a compiled
     # GAE re-traces at the second batch); the stance is restored when the loop ends
-    settle = SettleOnce(narrow_guards=cfg.compile.narrow_guards)
+    settle = trainer_settle(
+        cfg.compile.policy, int(cfg.collector.workers), cfg.compile.narrow_guards
+    )
     with begun.training(progress, collector.shutdown, test_episodes.close) as bar, settle:
         tick = resumed = progress.started  # resumed: when the loop went back to the collector
         torch.set_num_threads(cfg.threads.collect)

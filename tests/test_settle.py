@@ -8,7 +8,7 @@ import torch
 from omegaconf import OmegaConf
 
 from recipes.builders.compiled_policy import CompiledOnInputs
-from recipes.builders.factories import make_collector, settle_hook
+from recipes.builders.factories import make_collector, settle_hook, trainer_settle
 from recipes.builders.settle import SettleOnce
 from tests.conftest import make_actor
 from tests.test_compiled_policy import collect, moved_gate
@@ -98,6 +98,15 @@ def test_only_compiling_workers_narrow_their_guards():
     assert not settle_hook(None, workers=2).narrow_guards
     # one worker collects in the trainer's process, whose gradient step compiles too
     assert not settle_hook({"mode": None}, workers=1).narrow_guards
+
+
+def test_the_trainer_narrows_its_guards_unless_it_runs_a_compiled_policy():
+    assert trainer_settle(False, workers=1).narrow_guards  # its compiled step alone
+    assert trainer_settle(True, workers=2).narrow_guards  # the policy compiles in the workers
+    # the collector's compiled policy in the trainer's process re-traces as tensordict's
+    # tensorclass memo grows (updates, evaluations): never warmed up on all its inputs
+    assert not trainer_settle(True, workers=1).narrow_guards
+    assert not trainer_settle(False, workers=1, narrow_guards=False).narrow_guards
 
 
 def _compiled_gate_batches(hook) -> list:

@@ -122,6 +122,18 @@ def settle_hook(compile_policy, workers: int, narrow_guards: bool = True) -> Set
     return SettleOnce(narrow_guards=narrow_guards and compiled and workers > 1)
 
 
+def trainer_settle(compile_policy, workers: int, narrow_guards: bool = True) -> SettleOnce:
+    """The trainer's own settling, after its second iteration: with ``narrow_guards``, only the
+    guards between its traces checked, unless the collector runs a compiled policy in the
+    trainer's process (one worker). That policy re-traces whenever tensordict's tensorclass
+    memo grows, which the trainer's updates and evaluations do (``TORCH_LOGS=recompiles``:
+    ``len(...tensordict.utils._TENSORCLASS_MEMO) != 54``), so it is never warmed up on all its
+    inputs; under the narrowed stance such a re-trace is refused (a ``standard_sweep`` Walker2d
+    run of 16,384 frames evaluating every 4,096 changed its values from its fifth iteration on)."""
+    in_process_policy = compile_policy not in (False, None) and workers == 1
+    return SettleOnce(narrow_guards=narrow_guards and not in_process_policy)
+
+
 def make_collector(
     env_cfg,
     collector_cfg,
