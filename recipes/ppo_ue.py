@@ -272,7 +272,8 @@ def _train(begun: lifecycle.RunStart) -> None:
     # ---- training loop ------------------------------------------------------------------
     # the models, the compiled step and the collector exist after the first iteration, and
     # whatever this process compiles has met every input it gets after the second (a compiled
-    # GAE re-traces at the second batch); the stance is restored when the loop ends
+    # GAE re-traces at the second batch), unless the collector's compiled policy runs in this
+    # process (trainer_settle); the stance is restored when the loop ends
     settle = trainer_settle(
         cfg.compile.policy, int(cfg.collector.workers), cfg.compile.narrow_guards
     )

@@ -112,13 +112,19 @@ def tracking_camera(name: str) -> dict[str, str]:
         env.close()
 
 
+def compiles_policy(compile_policy) -> bool:
+    """Whether ``compile_policy`` (``torch.compile``'s keyword arguments, ``True``, or ``False`` /
+    ``None``) asks for a compiled policy, as TorchRL's ``Collector(compile_policy=...)`` reads it."""
+    return compile_policy not in (False, None)
+
+
 def settle_hook(compile_policy, workers: int, narrow_guards: bool = True) -> SettleOnce:
     """The collector's ``post_collect_hook``: each process that collects settles after its first
     batch, its start-up heap frozen and, with ``narrow_guards``, in a worker process whose one
     compiled thing is the policy, only the guards that choose between the policy's traces
     checked (with one worker the collector runs in the trainer's process, which settles
     itself)."""
-    compiled = compile_policy not in (False, None)
+    compiled = compiles_policy(compile_policy)
     return SettleOnce(narrow_guards=narrow_guards and compiled and workers > 1)
 
 
@@ -129,8 +135,8 @@ def trainer_settle(compile_policy, workers: int, narrow_guards: bool = True) -> 
     memo grows, which the trainer's updates and evaluations do (``TORCH_LOGS=recompiles``:
     ``len(...tensordict.utils._TENSORCLASS_MEMO) != 54``), so it is never warmed up on all its
     inputs; under the narrowed stance such a re-trace is refused (a ``standard_sweep`` Walker2d
-    run of 16,384 frames evaluating every 4,096 changed its values from its fifth iteration on)."""
-    in_process_policy = compile_policy not in (False, None) and workers == 1
+    run of 16,384 frames evaluating every 4,096 changed its values from its sixth iteration on)."""
+    in_process_policy = compiles_policy(compile_policy) and workers == 1
     return SettleOnce(narrow_guards=narrow_guards and not in_process_policy)
 
 
@@ -157,7 +163,7 @@ def make_collector(
     (:func:`settle_hook`).
     """
     make = partial(make_env, env_cfg.name, env_cfg.num_envs, env_cfg.max_episode_steps)
-    if compile_policy not in (False, None):  # compiled on what it reads: one trace a process
+    if compiles_policy(compile_policy):  # compiled on what it reads: one trace a process
         options = compile_policy if isinstance(compile_policy, dict) else {}
         policy = CompiledOnInputs(policy, **options)
     batch = int(collector_cfg.frames_per_batch)
