@@ -1,4 +1,4 @@
-"""A collector's policy compiled on the entries it reads, not on the collector's whole carrier.
+"""A collector's policy compiled on the tensors it reads, not on the collector's whole carrier.
 
 TorchRL's ``Collector(compile_policy=...)`` compiles the policy on the TensorDict the collector
 carries from step to step. That carrier changes structure after the first step (the env's reset
@@ -6,24 +6,25 @@ lacks the policy's outputs, every later step's input carries them), and Dynamo g
 number of entries of a TensorDict the policy writes into, so each collector traces the policy
 twice; and the collector clones a compiled policy's outputs at every step. Here the compiled
 callable is TorchRL's ``compile_with_warmup`` (what ``compile_policy`` uses, eager at the
-first call, the collector's construction) applied to the policy, called on a selection of the
-policy's ``in_keys``: every step's input has the same entries, so the policy traces once, and
-its outputs are written back into the carrier with ``TensorDict.update``. The graph is the one
-the collector's ``compile_policy`` traces for every step after the first, and the batches are
-the same to the last bit (``tests/test_compiled_policy.py``); ``docs/performance.md`` has what
-it saves.
+first call, the collector's construction) applied to a function of the policy's ``in_keys``
+entries as tensors, which builds their TensorDict, runs the policy and returns its
+``out_keys`` entries as a tuple: every step's input is the same, so the policy traces once,
+and Dynamo's call neither flattens a TensorDict argument nor rebuilds a TensorDict result. The
+outputs are then set into the carrier. The graph is the one the collector's ``compile_policy``
+traces for every step after the first, and the batches are the same to the last bit
+(``tests/test_compiled_policy.py``); ``docs/performance.md`` has what it saves.
 """
 
 from __future__ import annotations
 
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl import compile_with_warmup
 
 
 class CompiledOnInputs(TensorDictModuleBase):
-    """``policy`` compiled by ``torch.compile`` and run on ``tensordict.select(*in_keys)``; its
-    ``out_keys`` are then written into the input, which it returns (what the policy itself
+    """``policy`` compiled by ``torch.compile`` on its ``in_keys`` entries (:meth:`outputs`);
+    its ``out_keys`` are then written into the input, which it returns (what the policy itself
     does).
 
     Compiling is lazy (at the first call, in the process that calls it: each collector worker
@@ -54,8 +55,23 @@ class CompiledOnInputs(TensorDictModuleBase):
         if register is not None:
             register(collector)
 
+    def outputs(self, batch_size, device, *inputs) -> tuple:
+        """The policy's ``out_keys`` (``None`` for one it does not write) on a TensorDict of
+        its ``in_keys`` made from ``inputs``: the compiled function, whose inputs and outputs
+        are then tensors (a TensorDict argument costs Dynamo's call its flattening, a
+        TensorDict result its rebuilding)."""
+        tensordict = TensorDict(
+            dict(zip(self.in_keys, inputs)), batch_size=batch_size, device=device
+        )
+        tensordict = self.policy(tensordict)
+        return tuple(tensordict.get(key, None) for key in self.out_keys)
+
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         if self.compiled is None:
-            self.compiled = compile_with_warmup(self.policy, warmup=1, **self.compile_kwargs)
-        outputs = self.compiled(tensordict.select(*self.in_keys))
-        return tensordict.update(outputs, keys_to_update=self.out_keys)
+            self.compiled = compile_with_warmup(self.outputs, warmup=1, **self.compile_kwargs)
+        inputs = [tensordict.get(key) for key in self.in_keys]
+        values = self.compiled(tensordict.batch_size, tensordict.device, *inputs)
+        for key, value in zip(self.out_keys, values):
+            if value is not None:
+                tensordict.set(key, value)
+        return tensordict
