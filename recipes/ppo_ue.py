@@ -30,8 +30,11 @@ if (
     # chosen a start method yet (importing TorchRL chooses spawn): an importer keeps its own.
     multiprocessing.set_start_method("forkserver")
     # pandas too: each worker's Collector imports it (TorchRL's zero-filled buffers go through
-    # tensordict's TensorDict.from_any, which imports pandas wherever it is installed)
-    multiprocessing.set_forkserver_preload(["recipes.builders.factories", "pandas"])
+    # tensordict's TensorDict.from_any, which imports pandas wherever it is installed); and
+    # torch.compile's backend, which a worker's compiled policy loads at its first call
+    multiprocessing.set_forkserver_preload(
+        ["recipes.builders.factories", "pandas", "recipes.builders.compiler_preload"]
+    )
     if available_cores() > 1 and not {"-m", "--multirun"} & set(sys.argv[1:]):
         # a single run on several cores gets several workers by default: the server starts
         # now and imports on another core while this process imports, so the workers are

@@ -84,6 +84,19 @@ def test_the_multi_agent_app_does_not_load_gymnasium():
     assert proc.stdout.strip() == "False"
 
 
+def test_the_forkserver_preload_loads_the_compilers_backend_that_the_builders_leave_unloaded():
+    """Workers fork with inductor loaded only through ``compiler_preload``: the builders a
+    trainer imports do not load it (its first compiled step does), the preload does."""
+    backend = "'torch._inductor.compile_fx' in sys.modules"
+    code = (
+        f"import sys, recipes.builders.factories; print({backend}); "
+        f"import recipes.builders.compiler_preload; print({backend})"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stdout.split() == ["False", "True"]
+
+
 def test_the_readme_layout_table_names_each_folder():
     readme = (ROOT / "README.md").read_text()
     for folder in set(ROLES) - {"apps"}:
