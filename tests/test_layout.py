@@ -97,6 +97,21 @@ def test_the_forkserver_preload_loads_the_compilers_backend_that_the_builders_le
     assert proc.stdout.split() == ["False", "True"]
 
 
+def test_the_forkserver_preload_imports_where_torch_compile_refuses():
+    """A preload that raised would stop the forkserver, and with it every run with workers."""
+    code = (
+        "import torch\n"
+        "def refuse(*args, **kwargs):\n"
+        "    raise RuntimeError('Dynamo is not supported on this Python')\n"
+        "torch.compile = refuse\n"
+        "import recipes.builders.compiler_preload\n"
+        "print('imported')"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stdout.strip() == "imported"
+
+
 def test_the_readme_layout_table_names_each_folder():
     readme = (ROOT / "README.md").read_text()
     for folder in set(ROLES) - {"apps"}:
