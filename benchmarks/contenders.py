@@ -11,13 +11,14 @@ forward time per vector step, bare actor vs gate.
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
 
 import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
+
+from recipes.checks import cli
 
 ENV_ID = "Walker2d-v5"
 
@@ -136,12 +137,12 @@ def gate_forward(frames: int, n_envs: int, horizon: int, seed: int = 0) -> dict:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = cli.Parser(description=__doc__.splitlines()[0])
     parser.add_argument("which", choices=["sb3", "raw", "gate"])
-    parser.add_argument("--frames", type=int, default=100_000)
-    parser.add_argument("--n-envs", type=int, default=8)
-    parser.add_argument("--horizon", type=int, default=512)
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--frames", type=cli.count, default=100_000)
+    parser.add_argument("--n-envs", type=cli.count, default=8)
+    parser.add_argument("--horizon", type=cli.count, default=512)
+    parser.add_argument("--seed", type=cli.seed, default=0)
     parser.add_argument("--setting", choices=sorted(SB3_SETTINGS), default="paper", help="sb3 only")
     args = parser.parse_args()
     np.random.seed(args.seed)

@@ -21,7 +21,6 @@ complete runs on either side is *incomplete* (no interval). Writes ``--out/REPOR
 
 from __future__ import annotations
 
-import argparse
 import csv
 import statistics
 import subprocess
@@ -31,6 +30,7 @@ from pathlib import Path
 
 from recipes.analysis.stats import MIN_RUNS, bootstrap_ci, difference_ci, iqm
 from recipes.analysis.sweep_runs import Run, discover, final_test, fmt, per_run_table
+from recipes.checks import cli
 
 ROOT = Path(__file__).resolve().parents[1]
 HORIZON = 1000
@@ -54,7 +54,12 @@ def run_missing(out: Path, tasks: list[str], seeds: list[int], extra: list[str])
             fresh = not (run_dir / "checkpoint.pt").exists()
             print(" ".join(cmd[1:]), file=sys.stderr, flush=True)
             launched = time.perf_counter()
-            subprocess.run(cmd, cwd=ROOT, check=True)
+            code = subprocess.run(cmd, cwd=ROOT).returncode
+            if code != 0:  # the recipe has said why, above; the check stops at its first failure
+                cli.refuse(
+                    f"the run in {run_dir} exited with {code} (its error is above); run the "
+                    "check again to resume it"
+                )
             if fresh:  # a resumed run's time is not a whole run's
                 record_time(out, task, seed, time.perf_counter() - launched)
 
@@ -151,7 +156,7 @@ def report(out: Path, reference: Path, tasks: list[str]) -> str:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = cli.Parser(description=__doc__.splitlines()[0])
     parser.add_argument("--run", action="store_true", help="first run the missing runs")
     parser.add_argument(
         "--overrides", nargs="*", default=[],
@@ -159,10 +164,14 @@ def main(argv: list[str] | None = None) -> None:
         "alone: what the check compares)",
     )  # fmt: skip
     parser.add_argument("--tasks", nargs="+", default=["walker2d", "hopper"])
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--seeds", type=cli.seed, nargs="+", default=[0, 1, 2])
     parser.add_argument("--out", type=Path, default=ROOT / "results" / "defaults-check")
     parser.add_argument("--reference", type=Path, default=ROOT / "results" / "mujoco-v5" / "runs")
     args = parser.parse_args(argv)
+    known = sorted(p.stem for p in (ROOT / "configs" / "env").glob("*.yaml"))
+    unknown = [task for task in args.tasks if task not in known]
+    if unknown:
+        parser.error(f"--tasks: no env config {unknown[0]!r} (choose from {', '.join(known)})")
     out, reference = args.out.resolve(), args.reference.resolve()
     if args.run:
         run_missing(out, args.tasks, args.seeds, args.overrides)
@@ -170,6 +179,8 @@ def main(argv: list[str] | None = None) -> None:
     out.mkdir(parents=True, exist_ok=True)
     (out / "REPORT.md").write_text(text)
     print(text)
+    missing = "" if args.run else " (python benchmarks/learning.py --run makes the missing runs)"
+    print(f"report: {out / 'REPORT.md'}; runs: {out / 'runs'}{missing}")
 
 
 if __name__ == "__main__":

@@ -53,7 +53,6 @@ were rounds) times the run's iterations.
 
 from __future__ import annotations
 
-import argparse
 import importlib.util
 import json
 import math
@@ -69,8 +68,11 @@ from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
 
+from recipes.checks import cli
+
 ROOT = Path(__file__).resolve().parents[1]
 PAGE = os.sysconf("SC_PAGE_SIZE")
+AT_LEAST_0 = cli.integer(0, "an integer >= 0")
 
 
 def tree_rss(root: int) -> int:
@@ -558,19 +560,31 @@ def run_setting(setting: str, args, workdir: Path, has_sb3: bool) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = cli.Parser(description=__doc__.splitlines()[0])
     parser.add_argument(
         "--settings", nargs="+", choices=sorted(SETTINGS), default=["standard", "paper"]
     )
-    parser.add_argument("--frames", type=int, default=81_920, help="frames per run of the rounds")
-    parser.add_argument("--repeats", type=int, default=3, help="rounds (0: whole runs only)")
-    parser.add_argument("--warmup", type=int, default=10, help="iterations before the steady state")
+    parser.add_argument(
+        "--frames", type=cli.count, default=81_920, help="frames per run of the rounds"
+    )
+    parser.add_argument("--repeats", type=AT_LEAST_0, default=3, help="rounds (0: whole runs only)")
+    parser.add_argument(
+        "--warmup", type=AT_LEAST_0, default=10, help="iterations before the steady state"
+    )
     parser.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS))
-    parser.add_argument("--sb3-envs", type=int, nargs="*", default=[1, 8], help="none: no SB3")
-    parser.add_argument("--raw-envs", type=int, default=None, help="default: the setting's")
-    parser.add_argument("--whole-frames", type=int, default=0, help="also whole runs of N frames")
-    parser.add_argument("--whole-repeats", type=int, default=3, help="whole runs of each contender")
-    parser.add_argument("--device", default=None, help="also the default with device=DEVICE")
+    parser.add_argument(
+        "--sb3-envs", type=cli.count, nargs="*", default=[1, 8], help="none: no SB3"
+    )
+    parser.add_argument("--raw-envs", type=cli.count, default=None, help="default: the setting's")
+    parser.add_argument(
+        "--whole-frames", type=AT_LEAST_0, default=0, help="also whole runs of N frames"
+    )
+    parser.add_argument(
+        "--whole-repeats", type=cli.count, default=3, help="whole runs of each contender"
+    )
+    parser.add_argument(
+        "--device", type=cli.device, default=None, help="also the default with device=DEVICE"
+    )
     parser.add_argument("--markdown", type=Path, default=None, help="also write the report here")
     parser.add_argument(
         "--skip-default", action="store_true", help="only the listed variants, not the default"
@@ -580,16 +594,17 @@ def main(argv: list[str] | None = None) -> None:
         help="the update floor's step (eager: a machine without a C++ compiler)",
     )  # fmt: skip
     parser.add_argument(
-        "--floor-updates", type=int, default=3, help="timed updates of the update floor, each round"
+        "--floor-updates",
+        type=cli.count,
+        default=3,
+        help="timed updates of the update floor, each round",
     )
     parser.add_argument(
-        "--gate-frames", type=int, default=20_000, help="frames of the policy-forward timing"
+        "--gate-frames", type=cli.count, default=20_000, help="frames of the policy-forward timing"
     )
     args = parser.parse_args(argv)
-    if args.repeats < 0 or (args.repeats == 0 and not args.whole_frames):
+    if args.repeats == 0 and not args.whole_frames:
         parser.error("--repeats must be >= 1, or 0 with --whole-frames N (the whole runs alone)")
-    if args.whole_frames and args.whole_repeats < 1:
-        parser.error("--whole-repeats must be >= 1")
     has_sb3 = importlib.util.find_spec("stable_baselines3") is not None
     WHOLE_FRAMES[0] = args.whole_frames
 
@@ -632,6 +647,11 @@ def main(argv: list[str] | None = None) -> None:
             f"{args.warmup}\n\n"
         )
         args.markdown.write_text(header + table + "\n")
+    print(
+        f"report: {args.markdown}"
+        if args.markdown
+        else "report: above (--markdown FILE also writes it, with the command, commit and machine)"
+    )
 
 
 if __name__ == "__main__":

@@ -37,7 +37,6 @@ Prints milliseconds per update, median over updates, and the warm-up update's se
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import json
 import statistics
@@ -56,6 +55,7 @@ from recipes.builders.update import (
     train_epochs,
 )
 from recipes.builders.update import minibatches as minibatches_of
+from recipes.checks import cli
 from recipes.ppo_ue import CONFIGS
 from recipes.runs.guards import require_finite
 
@@ -292,11 +292,11 @@ def step_against_whole(args, device, sync) -> dict[str, float | bool]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = cli.Parser(description=__doc__.splitlines()[0])
     parser.add_argument("--setting", choices=["standard", "paper"], default="standard")
-    parser.add_argument("--updates", type=int, default=5)
-    parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--updates", type=cli.count, default=5)
+    parser.add_argument("--threads", type=cli.count, default=1)
+    parser.add_argument("--device", type=cli.device, default="cpu")
     parser.add_argument("--json", action="store_true", help="only the loop against the step")
     parser.add_argument("--eager", action="store_true", help="--json with the eager step")
     parser.add_argument(

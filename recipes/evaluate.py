@@ -32,6 +32,7 @@ import torch
 from scipy import stats
 from tqdm import tqdm
 
+from recipes.checks import cli
 from recipes.evaluation.episodes import episode_blocks
 from recipes.evaluation.export import as_tensordict_policy, deterministic_policy, export_policy
 from recipes.evaluation.trained import RunLoadError, TrainedRun, load_run
@@ -55,23 +56,7 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(f"error: {message} (see --help)")
 
 
-def _integer(minimum: int, what: str):
-    """An argparse type: an integer of at least ``minimum`` (else ``what`` it must be)."""
-
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-        if value < minimum:
-            raise argparse.ArgumentTypeError(f"{text!r} is not {what}")
-        return value
-
-    return parse
-
-
-_positive = _integer(1, "a positive integer")
-_seed = _integer(0, "a seed (gymnasium and NumPy take integers >= 0)")
+_positive, _seed = cli.count, cli.seed
 
 
 def _suffixed(suffix: str):

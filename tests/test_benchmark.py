@@ -48,6 +48,7 @@ def test_throughput_benchmark_produces_the_table(tmp_path):
     report = out.read_text()
     assert report.startswith("Command: `python benchmarks/throughput.py")
     assert "Machine:" in report and "| contender |" in report and "steal (max, %)" in report
+    assert proc.stdout.strip().splitlines()[-1] == f"report: {out}"
 
 
 def test_steady_state_drops_the_warm_up_iterations():
@@ -150,3 +151,16 @@ def test_no_rounds_and_no_whole_runs_is_refused():
     )  # fmt: skip
     assert proc.returncode == 2
     assert "--repeats must be >= 1, or 0 with --whole-frames N" in proc.stderr
+
+
+def test_bad_counts_are_refused_in_one_line():
+    for args, says in (
+        (["--frames", "0"], "argument --frames: '0' is not a positive integer"),
+        (["--warmup", "-1"], "argument --warmup: '-1' is not an integer >= 0"),
+        (["--sb3-envs", "8", "0"], "argument --sb3-envs: '0' is not a positive integer"),
+    ):
+        proc = subprocess.run(
+            [sys.executable, "benchmarks/throughput.py", *args],
+            cwd=ROOT, capture_output=True, text=True, timeout=120,
+        )  # fmt: skip
+        assert proc.returncode == 2 and proc.stderr.strip() == f"error: {says} (see --help)"

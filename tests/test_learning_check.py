@@ -70,3 +70,60 @@ def test_the_report_gives_each_whole_runs_launch_to_exit_and_the_median(tmp_path
     assert table["walker2d seed 0"][3] == "11.0" and table["walker2d seed 1"][3] == "15.0"
     assert table["walker2d seed 2"][3] == "—"  # resumed, or made before the timing
     assert "walker2d: median launch to exit 780 s over 2 whole runs" in text
+
+
+def test_the_check_refuses_an_unknown_task_in_one_line_and_writes_nothing(tmp_path, capsys):
+    import pytest
+
+    from benchmarks.learning import main
+
+    out = tmp_path / "check"
+    with pytest.raises(SystemExit) as stop:
+        main(["--tasks", "walker2d", "walkr2d", "--out", str(out)])
+    assert stop.value.code == 2
+    assert "--tasks: no env config 'walkr2d' (choose from " in capsys.readouterr().err
+    assert not out.exists()
+    with pytest.raises(SystemExit) as stop:
+        main(["--seeds", "-1", "--out", str(out)])
+    assert stop.value.code == 2 and not out.exists()
+
+
+def test_the_report_ends_saying_where_it_is(tmp_path, capsys):
+    from benchmarks.learning import main
+
+    reference, out = tmp_path / "study" / "runs", tmp_path / "check"
+    for seed, final in enumerate(COMMITTED):
+        write_run(reference, "walker2d", 1.0, seed, final)
+    main(["--tasks", "walker2d", "--out", str(out), "--reference", str(reference)])
+    last = capsys.readouterr().out.strip().splitlines()[-1]
+    assert last == (
+        f"report: {out / 'REPORT.md'}; runs: {out / 'runs'} "
+        "(python benchmarks/learning.py --run makes the missing runs)"
+    )
+    assert "| walker2d | 5 runs | 0 runs |" in (out / "REPORT.md").read_text()
+
+
+def test_a_failed_run_stops_the_check_in_one_line(tmp_path, capsys, monkeypatch):
+    import subprocess
+
+    import pytest
+
+    import benchmarks.learning as learning
+
+    calls = []
+
+    def failing(cmd, cwd):
+        calls.append(cmd)
+        return subprocess.CompletedProcess(cmd, 1)
+
+    monkeypatch.setattr(learning.subprocess, "run", failing)
+    out = tmp_path / "check"
+    with pytest.raises(SystemExit) as stop:
+        learning.main(["--run", "--tasks", "hopper", "--seeds", "0", "1", "--out", str(out)])
+    assert stop.value.code == 2 and len(calls) == 1  # stopped at the first failure
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1] == (
+        f"error: the run in {out / 'runs' / 'hopper' / 'u1.0_seed0'} exited with 1 (its error "
+        "is above); run the check again to resume it"
+    )
+    assert not (out / learning.TIMES).exists()  # a failed run is not timed

@@ -5,8 +5,6 @@ python recipes/analysis/plot_run.py RUN_DIR            # writes RUN_DIR/learning
 
 from __future__ import annotations
 
-import argparse
-import sys
 from pathlib import Path
 
 import matplotlib
@@ -15,6 +13,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import pandas as pd  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
+
+from recipes.checks import cli
 
 
 def plot_run(run_dir: Path, out: Path | None = None) -> Path:
@@ -65,13 +65,12 @@ def plot_run(run_dir: Path, out: Path | None = None) -> Path:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = cli.Parser(description=__doc__.splitlines()[0])
     parser.add_argument("run_dir", type=Path)
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args(argv)
     if not (args.run_dir / "metrics.csv").exists():
-        print(f"error: {args.run_dir} has no metrics.csv", file=sys.stderr)
-        raise SystemExit(2)
+        cli.refuse(f"{args.run_dir} has no metrics.csv")
     print(f"learning curve: {plot_run(args.run_dir, args.out)}")
 
 

@@ -10,7 +10,6 @@ written to the CSV, replacing that env's earlier row: the study report's normali
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 import gymnasium
@@ -19,6 +18,7 @@ import torch
 from torchrl.envs.utils import RandomPolicy
 
 from recipes.builders.factories import make_env
+from recipes.checks import cli
 from recipes.evaluation.rollout import first_episodes
 
 
@@ -33,11 +33,11 @@ def random_returns(env_name: str, episodes: int, max_steps: int, seed: int) -> t
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = cli.Parser(description=__doc__.splitlines()[0])
     parser.add_argument("--env", nargs="+", default=["Walker2d-v5"])
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--max-steps", type=int, default=2048)
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=cli.seed, default=0)
     parser.add_argument("--out", type=Path, default=None, help="CSV to write the rows to")
     args = parser.parse_args(argv)
     if args.episodes < 1 or args.max_steps < 1:

@@ -13,7 +13,6 @@ unfinished and failed runs are flagged on stderr, never silently dropped.
 
 from __future__ import annotations
 
-import argparse
 import sys
 from collections import Counter
 from pathlib import Path
@@ -21,20 +20,21 @@ from pathlib import Path
 from recipes.analysis.sensitivity_report import reference_section, write_report
 from recipes.analysis.study_report import write_study_report
 from recipes.analysis.sweep_runs import Run, discover, missing_runs, per_run_table
+from recipes.checks import cli
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = cli.Parser(description=__doc__.splitlines()[0])
     parser.add_argument("sweep_dir", type=Path)
     parser.add_argument("--out", type=Path, default=None, help="defaults to SWEEP_DIR")
-    parser.add_argument("--horizon", type=int, default=None,
+    parser.add_argument("--horizon", type=cli.count, default=None,
                         help="test horizon of the main figure (default: the runs' eval.max_steps)")  # fmt: skip
-    parser.add_argument("--extra-horizon", type=int, default=1000)
+    parser.add_argument("--extra-horizon", type=cli.count, default=1000)
     parser.add_argument("--level", type=float, default=None,
                         help="training return for 'frames to reach'; default: half the best U's final")  # fmt: skip
     parser.add_argument("--uncertainties", type=float, nargs="*", default=None,
                         help="the expected grid of U (default: those found)")  # fmt: skip
-    parser.add_argument("--seeds", type=int, default=None, help="expected seeds 0..N-1")
+    parser.add_argument("--seeds", type=cli.count, default=None, help="expected seeds 0..N-1")
     parser.add_argument("--reference", type=Path, default=None,
                         help="a sweep of the same experiment to compare with, per U")  # fmt: skip
     parser.add_argument("--tasks", nargs="*", default=None,
@@ -43,10 +43,10 @@ def main(argv: list[str] | None = None) -> None:
                         help="several-task sweeps: random_baseline.py's CSV, for normalised scores")  # fmt: skip
     args = parser.parse_args(argv)
     if not args.sweep_dir.is_dir():
-        sys.exit(f"error: {args.sweep_dir} is not a directory")
+        cli.refuse(f"{args.sweep_dir} is not a directory")
     runs = discover(args.sweep_dir, args.horizon)
     if not runs:
-        sys.exit(f"error: no run (*/config.yaml or */*/config.yaml) under {args.sweep_dir}")
+        cli.refuse(f"no run (*/config.yaml or */*/config.yaml) under {args.sweep_dir}")
     args.horizon = args.horizon or Counter(r.horizon for r in runs).most_common(1)[0][0]
     us = args.uncertainties or sorted({r.uncertainty for r in runs})
     seeds = range(args.seeds) if args.seeds else sorted({r.seed for r in runs})
@@ -74,7 +74,7 @@ def main(argv: list[str] | None = None) -> None:
     if args.reference is not None and complete:
         ref = [r for r in discover(args.reference, args.horizon) if r.status == "complete"]
         if not ref:
-            sys.exit(f"error: no complete run under {args.reference}")
+            cli.refuse(f"no complete run under {args.reference}")
         section = reference_section(
             per_run_table(complete, args.horizon, args.extra_horizon, level),
             per_run_table(ref, args.horizon, args.extra_horizon, level),

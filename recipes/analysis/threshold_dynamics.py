@@ -17,8 +17,6 @@ medians over seeds; runs of U = 1 (PU is 1 in every batch) are left out. Writes
 
 from __future__ import annotations
 
-import argparse
-import sys
 from pathlib import Path
 
 import matplotlib
@@ -29,6 +27,7 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from recipes.analysis.sweep_runs import SKIP_PU, Run, discover, label, save_figure  # noqa: E402
+from recipes.checks import cli
 
 BAND = 0.05  # |PU - U| a batch counts as on target within
 TRACE = 40  # iterations of the figure's PU traces
@@ -139,19 +138,17 @@ def write_dynamics(sweep_dir: Path, out: Path, band: float = BAND) -> Path:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = cli.Parser(description=__doc__.splitlines()[0])
     parser.add_argument("sweep_dir", type=Path)
     parser.add_argument("--out", type=Path, default=None, help="defaults to SWEEP_DIR")
     parser.add_argument("--band", type=float, default=BAND, help="|PU - U| counted on target")
     args = parser.parse_args(argv)
     if not args.sweep_dir.is_dir():
-        print(f"error: {args.sweep_dir} is not a directory", file=sys.stderr)
-        raise SystemExit(2)
+        cli.refuse(f"{args.sweep_dir} is not a directory")
     try:
         path = write_dynamics(args.sweep_dir, args.out or args.sweep_dir, args.band)
     except ValueError as err:
-        print(f"error: {err}", file=sys.stderr)
-        raise SystemExit(2) from None
+        cli.refuse(str(err))
     print(f"threshold dynamics: {path} (figure: {path.with_name('threshold_dynamics.png')})")
 
 

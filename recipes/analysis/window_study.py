@@ -24,8 +24,6 @@ Writes ``OUT/WINDOW_STUDY.md``, ``OUT/window_study.png`` / ``.pdf`` and ``OUT/pe
 
 from __future__ import annotations
 
-import argparse
-import sys
 from pathlib import Path
 
 import matplotlib
@@ -38,6 +36,7 @@ import pandas as pd  # noqa: E402
 from recipes.analysis import stats  # noqa: E402
 from recipes.analysis.sweep_runs import Run, discover, final_test, save_figure  # noqa: E402
 from recipes.analysis.threshold_dynamics import BAND, TRACE, run_dynamics  # noqa: E402
+from recipes.checks import cli
 
 NEAR_ZERO = 0.1  # |mean lag-1 autocorrelation| the alternation counts as removed within
 
@@ -259,24 +258,22 @@ def write_study(
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = cli.Parser(description=__doc__.splitlines()[0])
     parser.add_argument("runs_dir", type=Path)
     parser.add_argument("--baseline", type=Path, default=None, help="runs of window 1 and PPO")
     parser.add_argument("--out", type=Path, default=None, help="defaults to RUNS_DIR")
     parser.add_argument("--band", type=float, default=BAND, help="|PU - U| counted on target")
     parser.add_argument("--near-zero", type=float, default=NEAR_ZERO)
-    parser.add_argument("--seeds", type=int, default=None, help="seeds expected per group")
+    parser.add_argument("--seeds", type=cli.count, default=None, help="seeds expected per group")
     args = parser.parse_args(argv)
     for path in (args.runs_dir, args.baseline):
         if path is not None and not path.is_dir():
-            print(f"error: {path} is not a directory", file=sys.stderr)
-            raise SystemExit(2)
+            cli.refuse(f"{path} is not a directory")
     try:
         path = write_study(args.runs_dir, args.baseline, args.out or args.runs_dir,
                            band=args.band, near_zero=args.near_zero, seeds=args.seeds)  # fmt: skip
     except ValueError as err:
-        print(f"error: {err}", file=sys.stderr)
-        raise SystemExit(2) from None
+        cli.refuse(str(err))
     print(f"window study: {path} (figure: {path.with_name('window_study.png')}, per run: "
           f"{path.with_name('per_run.csv')})")  # fmt: skip
 
