@@ -41,27 +41,27 @@ def run_missing(out: Path, tasks: list[str], seeds: list[int], extra: list[str])
     """Each run of the check not yet complete, one after another, resumable; ``extra``: more
     overrides for every run."""
     complete = {r.path for r in discover(out / "runs") if r.status == "complete"}
-    for task in tasks:
-        for seed in seeds:
-            run_dir = out / "runs" / task / f"u1.0_seed{seed}"
-            if run_dir in complete:
-                continue
-            cmd = [
-                sys.executable, "recipes/ppo_ue.py", "experiment=standard", f"env={task}",
-                "ue.uncertainty=1.0", f"seed={seed}", "resume=auto", f"hydra.run.dir={run_dir}",
-                *extra,
-            ]  # fmt: skip
-            fresh = not (run_dir / "checkpoint.pt").exists()
-            print(" ".join(cmd[1:]), file=sys.stderr, flush=True)
-            launched = time.perf_counter()
-            code = subprocess.run(cmd, cwd=ROOT).returncode
-            if code != 0:  # the recipe has said why, above; the check stops at its first failure
-                cli.refuse(
-                    f"the run in {run_dir} exited with {code} (its error is above); run the "
-                    "check again to resume it"
-                )
-            if fresh:  # a resumed run's time is not a whole run's
-                record_time(out, task, seed, time.perf_counter() - launched)
+    pending = [
+        (task, seed, out / "runs" / task / f"u1.0_seed{seed}") for task in tasks for seed in seeds
+    ]
+    pending = [(task, seed, run_dir) for task, seed, run_dir in pending if run_dir not in complete]
+    for i, (task, seed, run_dir) in enumerate(pending, start=1):
+        cmd = [
+            sys.executable, "recipes/ppo_ue.py", "experiment=standard", f"env={task}",
+            "ue.uncertainty=1.0", f"seed={seed}", "resume=auto", f"hydra.run.dir={run_dir}",
+            *extra,
+        ]  # fmt: skip
+        fresh = not (run_dir / "checkpoint.pt").exists()
+        print(f"run {i}/{len(pending)}:", " ".join(cmd[1:]), file=sys.stderr, flush=True)
+        launched = time.perf_counter()
+        code = subprocess.run(cmd, cwd=ROOT).returncode
+        if code != 0:  # the recipe has said why, above; the check stops at its first failure
+            cli.refuse(
+                f"the run in {run_dir} exited with {code} (its error is above); run the "
+                "check again to resume it"
+            )
+        if fresh:  # a resumed run's time is not a whole run's
+            record_time(out, task, seed, time.perf_counter() - launched)
 
 
 def record_time(out: Path, task: str, seed: int, seconds: float) -> None:

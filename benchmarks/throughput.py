@@ -68,6 +68,8 @@ from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
 
+from tqdm import tqdm
+
 from recipes.checks import cli
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -490,8 +492,9 @@ FLOORS: dict[str, dict] = {}
 WHOLE_FRAMES: list[int] = [0]
 
 
-def run_setting(setting: str, args, workdir: Path, has_sb3: bool) -> list[str]:
-    """The rounds (and whole runs) of one setting; its report's lines."""
+def run_setting(setting: str, args, workdir: Path, has_sb3: bool, bar: tqdm) -> list[str]:
+    """The rounds (and whole runs) of one setting, counted on ``bar`` (one step a process
+    started); its report's lines."""
     experiment, horizon, raw_envs = SETTINGS[setting]
     default = default_variant(experiment)
     cfg = experiment_config(experiment)
@@ -525,37 +528,48 @@ def run_setting(setting: str, args, workdir: Path, has_sb3: bool) -> list[str]:
     frames_per_worker = int(cfg.collector.frames_per_batch) // workers
     floors = FLOORS[setting] = {"collect": [], "step": [], "loop": [], "frames": frames_per_worker,
                                 "envs": per_worker, "step_kind": args.floor_step}  # fmt: skip
+    entrants = [(n, r) for n, r in contenders.items() if not n.startswith("raw")]
+    whole_rounds = args.whole_repeats if args.whole_frames else 0
+    # every process this setting starts: the rounds' contenders and their two floors, the whole runs
+    bar.total += args.repeats * (len(contenders) + 2) + whole_rounds * len(entrants)
+    bar.refresh()
     for i in range(args.repeats):
         order = list(contenders.items())
         for name, run in order if i % 2 == 0 else order[::-1]:
+            bar.set_description(f"{setting} round {i + 1}/{args.repeats}: {name}")
             ticks = cpu_ticks()
             result = run(frames=args.frames, workdir=workdir, seed=i)
             STEAL.setdefault((setting, name), []).append(steal_share(ticks, cpu_ticks()))
             runs[name].append(result)
-            print(
+            bar.update()
+            bar.write(
                 f"{setting} round {i + 1}/{args.repeats} {name}: {result.steady:.0f} frames/s "
                 f"steady, {result.whole:.0f} whole",
                 file=sys.stderr,
             )
         # the round's floors: one worker's stepping, the compiled step
+        bar.set_description(f"{setting} round {i + 1}/{args.repeats}: the floors")
         one_worker = contender("raw", per_worker, horizon, frames=args.frames // workers,
                                workdir=workdir, seed=i)  # fmt: skip
+        bar.update()
         floors["collect"].append(frames_per_worker / one_worker.steady)
         both = update_floor(setting, int(cfg.threads.train), args.floor_step, args.floor_updates)
+        bar.update()
         floors["step"].append(both["step_ms"] / 1e3)
         floors["loop"].append(both["loop_ms"] / 1e3)
         floors["steps"] = both["steps"]
         floors["narrowed_guards"] = both.get("narrowed_guards", False)
     whole: dict[str, list[Run]] = {}
-    entrants = [(n, r) for n, r in contenders.items() if not n.startswith("raw")]
-    for i in range(args.whole_repeats if args.whole_frames else 0):
+    for i in range(whole_rounds):
         for name, run in entrants if i % 2 == 0 else entrants[::-1]:
+            bar.set_description(f"{setting} whole run {i + 1}/{args.whole_repeats}: {name}")
             if name.startswith("recipe"):
                 run = partial(run, as_shipped=True)
             result = run(frames=args.whole_frames, workdir=workdir, seed=i)
             whole.setdefault(name, []).append(result)
-            print(f"{setting} whole run {i + 1}/{args.whole_repeats} {name}: "
-                  f"{result.elapsed:.0f} s", file=sys.stderr)  # fmt: skip
+            bar.update()
+            bar.write(f"{setting} whole run {i + 1}/{args.whole_repeats} {name}: "
+                      f"{result.elapsed:.0f} s", file=sys.stderr)  # fmt: skip
     return report(setting, runs, default, whole)
 
 
@@ -609,9 +623,12 @@ def main(argv: list[str] | None = None) -> None:
     WHOLE_FRAMES[0] = args.whole_frames
 
     out = []
-    with tempfile.TemporaryDirectory() as workdir:
+    with (
+        tempfile.TemporaryDirectory() as workdir,
+        tqdm(total=0, unit="run", dynamic_ncols=True) as bar,
+    ):
         for setting in args.settings:
-            out += [*run_setting(setting, args, Path(workdir), has_sb3), ""]
+            out += [*run_setting(setting, args, Path(workdir), has_sb3, bar), ""]
 
     gate_cost = json.loads(
         run_measured(

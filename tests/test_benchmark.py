@@ -49,6 +49,8 @@ def test_throughput_benchmark_produces_the_table(tmp_path):
     assert report.startswith("Command: `python benchmarks/throughput.py")
     assert "Machine:" in report and "| contender |" in report and "steal (max, %)" in report
     assert proc.stdout.strip().splitlines()[-1] == f"report: {out}"
+    # the progress bar counts the processes started: 3 contenders and the 2 floors of the round
+    assert "5/5 [" in proc.stderr and "paper round 1/1 recipe eager:" in proc.stderr
 
 
 def test_steady_state_drops_the_warm_up_iterations():

@@ -126,4 +126,5 @@ def test_a_failed_run_stops_the_check_in_one_line(tmp_path, capsys, monkeypatch)
         f"error: the run in {out / 'runs' / 'hopper' / 'u1.0_seed0'} exited with 1 (its error "
         "is above); run the check again to resume it"
     )
+    assert err[0].startswith("run 1/2: recipes/ppo_ue.py experiment=standard env=hopper")
     assert not (out / learning.TIMES).exists()  # a failed run is not timed
