@@ -625,7 +625,7 @@ def main(argv: list[str] | None = None) -> None:
     out = []
     with (
         tempfile.TemporaryDirectory() as workdir,
-        tqdm(total=0, unit="run", dynamic_ncols=True) as bar,
+        tqdm(total=0, unit="run", dynamic_ncols=True, delay=1) as bar,  # shown once sized
     ):
         for setting in args.settings:
             out += [*run_setting(setting, args, Path(workdir), has_sb3, bar), ""]

@@ -1,5 +1,6 @@
 """The throughput benchmark runs end to end and produces its table (no timing asserted)."""
 
+import importlib.util
 import subprocess
 import sys
 from pathlib import Path
@@ -49,8 +50,11 @@ def test_throughput_benchmark_produces_the_table(tmp_path):
     assert report.startswith("Command: `python benchmarks/throughput.py")
     assert "Machine:" in report and "| contender |" in report and "steal (max, %)" in report
     assert proc.stdout.strip().splitlines()[-1] == f"report: {out}"
-    # the progress bar counts the processes started: 3 contenders and the 2 floors of the round
-    assert "5/5 [" in proc.stderr and "paper round 1/1 recipe eager:" in proc.stderr
+    # the progress bar counts the processes started: the contenders (the recipe, SB3 where
+    # installed, raw stepping) and the round's 2 floors
+    started = 2 + (importlib.util.find_spec("stable_baselines3") is not None) + 2
+    assert f"{started}/{started} [" in proc.stderr and "0run [" not in proc.stderr
+    assert "paper round 1/1 recipe eager:" in proc.stderr
 
 
 def test_steady_state_drops_the_warm_up_iterations():
