@@ -42,9 +42,11 @@ def run_missing(out: Path, tasks: list[str], seeds: list[int], extra: list[str])
     overrides for every run."""
     complete = {r.path for r in discover(out / "runs") if r.status == "complete"}
     pending = [
-        (task, seed, out / "runs" / task / f"u1.0_seed{seed}") for task in tasks for seed in seeds
+        (task, seed, run_dir)
+        for task in tasks
+        for seed in seeds
+        if (run_dir := out / "runs" / task / f"u1.0_seed{seed}") not in complete
     ]
-    pending = [(task, seed, run_dir) for task, seed, run_dir in pending if run_dir not in complete]
     for i, (task, seed, run_dir) in enumerate(pending, start=1):
         cmd = [
             sys.executable, "recipes/ppo_ue.py", "experiment=standard", f"env={task}",

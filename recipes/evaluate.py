@@ -56,9 +56,6 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(f"error: {message} (see --help)")
 
 
-_positive, _seed = cli.count, cli.seed
-
-
 def _suffixed(suffix: str):
     def path(text: str) -> Path:
         if not text.endswith(suffix):
@@ -77,14 +74,14 @@ def parser() -> argparse.ArgumentParser:
         "run_dir", type=Path, help="a run directory of ppo_ue.py, mappo_ue.py or ppo_ue_trainer.py"
     )
     p.add_argument(
-        "--episodes", type=_positive, metavar="N", help="test episodes (default: the run's)"
+        "--episodes", type=cli.count, metavar="N", help="test episodes (default: the run's)"
     )
     p.add_argument(
-        "--horizon", type=_positive, metavar="H", help="steps per episode (default: the run's)"
+        "--horizon", type=cli.count, metavar="H", help="steps per episode (default: the run's)"
     )
     p.add_argument(
         "--seed",
-        type=_seed,
+        type=cli.seed,
         metavar="S",
         help="episode i is seeded SEED + i (default: the run's)",
     )
@@ -95,10 +92,10 @@ def parser() -> argparse.ArgumentParser:
         help="record the first episode(s) to OUT.mp4",
     )
     p.add_argument(
-        "--video-episodes", type=_positive, default=1, metavar="K", help="episodes in the video"
+        "--video-episodes", type=cli.count, default=1, metavar="K", help="episodes in the video"
     )
     p.add_argument(
-        "--video-size", type=_positive, default=480, metavar="PX", help="frame size in pixels"
+        "--video-size", type=cli.count, default=480, metavar="PX", help="frame size in pixels"
     )
     p.add_argument(
         "--export", type=_suffixed(".pt2"), metavar="OUT.pt2", help="write a torch.export program"
