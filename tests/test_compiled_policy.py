@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import copy
 import pickle
+import threading
 
 import pytest
 import torch
@@ -12,7 +13,11 @@ from tensordict import TensorDict
 from torchrl.collectors import Collector
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from recipes.builders.compiled_policy import CompiledOnInputs
+from recipes.builders.compiled_policy import (
+    CompiledOnInputs,
+    finish_deferred_compiles,
+    start_deferred_compiles,
+)
 from recipes.builders.factories import make_env
 from tests.conftest import make_actor, perturb_
 from torchrl_ue import UncertaintyGate
@@ -67,11 +72,14 @@ def assert_same(got: list, expected: list) -> None:
             assert torch.equal(a[key], b[key]), f"batch {k}: {key} differs"
 
 
-def counting_backend(graphs: list):
-    """A ``torch.compile`` backend that runs each traced graph as it is and counts them."""
+def counting_backend(graphs: list, threads: list | None = None):
+    """A ``torch.compile`` backend that runs each traced graph as it is and counts them (and
+    the threads that compiled them)."""
 
     def backend(gm, example_inputs):
         graphs.append(gm)
+        if threads is not None:
+            threads.append(threading.current_thread())
         return gm.forward
 
     return backend
@@ -120,3 +128,40 @@ def test_it_registers_the_collector_with_the_gate_and_copies_without_its_compile
     assert set(b.keys()) == {"observation", *gate.out_keys}
     for key in gate.out_keys:
         assert torch.equal(a[key], b[key])
+
+
+def between_batches() -> dict:
+    """A deferred ``CompiledOnInputs``' hooks, as ``make_collector`` sets them for a worker."""
+    return {
+        "post_collect_hook": start_deferred_compiles,
+        "pre_collect_hook": lambda: finish_deferred_compiles() and None,
+    }
+
+
+def test_deferred_it_collects_the_first_batch_eagerly_and_compiles_once_in_a_thread():
+    graphs, threads = [], []
+    gate = moved_gate()
+    expected = collect(CompiledOnInputs(gate, backend=counting_backend([])), gate)
+    gate = moved_gate()
+    policy = CompiledOnInputs(gate, deferred=True, backend=counting_backend(graphs, threads))
+    got = collect(policy, gate, **between_batches())
+    # the throwaway compiling call drew from a random state restored after it: the later
+    # batches' exploration noise is the stream the undeferred policy drew
+    assert_same(got, expected)
+    assert len(graphs) == 1 and threads[0] is not threading.main_thread()
+    assert policy.compiling is None  # joined before the second batch
+
+
+def test_deferred_it_raises_what_its_compile_raised_at_the_next_call():
+    def failing(gm, example_inputs):
+        raise RuntimeError("no compiler here")
+
+    gate = moved_gate()
+    policy = CompiledOnInputs(gate, deferred=True, backend=failing)
+    obs = TensorDict({"observation": torch.randn(4, 3)}, batch_size=[4])
+    with set_exploration_type(ExplorationType.RANDOM):
+        policy(obs.clone())  # eager: nothing compiled yet
+        assert policy.compiled is None
+        start_deferred_compiles()
+        with pytest.raises(Exception, match="no compiler here"):
+            policy(obs.clone())

@@ -7,11 +7,17 @@ import pytest
 import torch
 from omegaconf import OmegaConf
 
-from recipes.builders.compiled_policy import CompiledOnInputs
-from recipes.builders.factories import make_collector, settle_hook, trainer_settle
+from recipes.builders.compiled_policy import CompiledOnInputs, start_deferred_compiles
+from recipes.builders.factories import (
+    SettleAfterCompile,
+    collector_hooks,
+    make_collector,
+    settle_hook,
+    trainer_settle,
+)
 from recipes.builders.settle import SettleOnce
 from tests.conftest import make_actor
-from tests.test_compiled_policy import collect, moved_gate
+from tests.test_compiled_policy import assert_same, collect, moved_gate
 
 
 @pytest.fixture
@@ -125,3 +131,36 @@ def test_a_compiled_policy_collects_the_same_with_its_guards_narrowed(unfrozen, 
     for a, b in zip(plain, narrowed, strict=True):
         assert (a == b).all(), "the narrowed guards changed a collected value"
     assert plain[2]["ue_explore"].float().mean() < 1  # tau moved: the gate gated
+
+
+def test_workers_compile_between_their_first_two_batches():
+    hooks = collector_hooks({"mode": None}, workers=2)
+    assert hooks["post_collect_hook"] is start_deferred_compiles
+    assert isinstance(hooks["pre_collect_hook"], SettleAfterCompile)
+    assert hooks["pre_collect_hook"].settle.narrow_guards
+    assert not collector_hooks({}, workers=2, narrow_guards=False)[
+        "pre_collect_hook"
+    ].settle.narrow_guards
+    # one worker: the collector shares the trainer's process, and the compile its update's time
+    (in_trainer,) = collector_hooks({"mode": None}, workers=1).values()
+    assert isinstance(in_trainer, SettleOnce) and not in_trainer.narrow_guards
+    (eager,) = collector_hooks(False, workers=2).values()
+    assert isinstance(eager, SettleOnce) and not eager.narrow_guards
+
+
+def _deferred_gate_batches(narrow_guards: bool) -> list:
+    """:func:`_compiled_gate_batches` with the policy and the hooks of a worker."""
+    gate = moved_gate()
+    hooks = collector_hooks({"mode": None}, workers=2, narrow_guards=narrow_guards)
+    return collect(CompiledOnInputs(gate, deferred=True, mode=None), gate, **hooks)
+
+
+def test_a_deferred_compile_settles_once_compiled_and_its_narrowed_guards_change_no_value(
+    unfrozen, default_stance
+):
+    plain = _deferred_gate_batches(narrow_guards=False)
+    assert gc.get_freeze_count() > 0  # settled before the second batch
+    gc.unfreeze()
+    narrowed = _deferred_gate_batches(narrow_guards=True)
+    assert_same(narrowed, plain)
+    assert narrowed[2]["ue_explore"].float().mean() < 1  # tau moved: the gate gated

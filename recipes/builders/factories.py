@@ -20,7 +20,11 @@ from torchrl.envs.utils import ExplorationType
 from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import A2CLoss, ClipPPOLoss, KLPENPPOLoss, ReinforceLoss
 
-from recipes.builders.compiled_policy import CompiledOnInputs
+from recipes.builders.compiled_policy import (
+    CompiledOnInputs,
+    finish_deferred_compiles,
+    start_deferred_compiles,
+)
 from recipes.builders.normalization import RunningObsNorm
 from recipes.builders.settle import SettleOnce
 from recipes.builders.vector_env import DropInfo, SyncGymEnv
@@ -128,6 +132,43 @@ def settle_hook(compile_policy, workers: int, narrow_guards: bool = True) -> Set
     return SettleOnce(narrow_guards=narrow_guards and compiled and workers > 1)
 
 
+class SettleAfterCompile:
+    """A collector worker's ``pre_collect_hook`` where its policy compiles between batches
+    (``CompiledOnInputs(deferred=True)``): before the second batch, waits for the compile the
+    first batch's ``post_collect_hook`` began (:func:`start_deferred_compiles`), then settles
+    (``settle``, a :class:`SettleOnce`): the heap frozen with the compiled code in it, the
+    guards narrowed once the policy has met its one input."""
+
+    def __init__(self, settle: SettleOnce) -> None:
+        self.settle = settle
+
+    def __call__(self) -> None:
+        if finish_deferred_compiles():
+            self.settle(None)
+
+
+def defers_compile(compile_policy, workers: int) -> bool:
+    """Whether the collector's compiled policy collects its first batch eagerly and compiles
+    while the trainer runs its first update (``CompiledOnInputs``' ``deferred``): in workers,
+    which wait idle through that update; with one worker the collector runs in the trainer's
+    process, where the compile would take the update's own time."""
+    return compiles_policy(compile_policy) and workers > 1
+
+
+def collector_hooks(compile_policy, workers: int, narrow_guards: bool = True):
+    """The collector's hooks: the ``post_collect_hook`` that settles each process after its
+    first batch (:func:`settle_hook`), or where the policy compiles between batches
+    (:func:`defers_compile`), a ``post_collect_hook`` that starts the compile and a
+    ``pre_collect_hook`` that waits for it and then settles (:class:`SettleAfterCompile`)."""
+    settle = settle_hook(compile_policy, workers, narrow_guards)
+    if defers_compile(compile_policy, workers):
+        return {
+            "post_collect_hook": start_deferred_compiles,
+            "pre_collect_hook": SettleAfterCompile(settle),
+        }
+    return {"post_collect_hook": settle}
+
+
 def trainer_settle(compile_policy, workers: int, narrow_guards: bool = True) -> SettleOnce:
     """The trainer's own settling, after its second iteration: with ``narrow_guards``, only the
     guards between its traces checked, unless the collector runs a compiled policy in the
@@ -161,11 +202,16 @@ def make_collector(
     itself: one process, one device). With ``narrow_guards`` and a compiled policy, each
     worker checks only the guards between the policy's traces after its first batch
     (:func:`settle_hook`).
+
+    A compiled policy in workers collects its first batch eagerly and compiles while the
+    trainer runs its first update (:func:`defers_compile`).
     """
     make = partial(make_env, env_cfg.name, env_cfg.num_envs, env_cfg.max_episode_steps)
+    workers = int(collector_cfg.workers)
     if compiles_policy(compile_policy):  # compiled on what it reads: one trace a process
         options = compile_policy if isinstance(compile_policy, dict) else {}
-        policy = CompiledOnInputs(policy, **options)
+        deferred = defers_compile(compile_policy, workers)
+        policy = CompiledOnInputs(policy, deferred=deferred, **options)
     batch = int(collector_cfg.frames_per_batch)
     kwargs = {
         "frames_per_batch": batch,
@@ -178,8 +224,7 @@ def make_collector(
         "storing_device": "cpu",
         "auto_register_policy_transforms": False,
     }
-    workers = int(collector_cfg.workers)
-    kwargs["post_collect_hook"] = settle_hook(compile_policy, workers, narrow_guards)
+    kwargs.update(collector_hooks(compile_policy, workers, narrow_guards))
     if workers == 1:
         # seeded at construction too: the Collector resets its env before set_seed runs
         collector = Collector(partial(make, seed=seed), policy, **kwargs)
