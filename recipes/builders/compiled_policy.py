@@ -114,7 +114,8 @@ class CompiledOnInputs(TensorDictModuleBase):
         """Compiles in a thread on the last call's inputs (deferred, not yet compiled)."""
         if self.compiled is not None or self.last_call is None:
             return
-        batch_size, device, inputs, explore, grad, inference = self.last_call
+        call, self.last_call = self.last_call, None  # its tensors are the collector's
+        batch_size, device, inputs, explore, grad, inference = call
         args = (batch_size, device, *[value.clone() for value in inputs])
         self.compiled = torch.compile(self.outputs, **self.compile_kwargs)
         raised = []
