@@ -131,7 +131,9 @@ def test_it_registers_the_collector_with_the_gate_and_copies_without_its_compile
 
 
 def between_batches() -> dict:
-    """A deferred ``CompiledOnInputs``' hooks, as ``make_collector`` sets them for a worker."""
+    """A deferred ``CompiledOnInputs``' hooks as ``make_collector`` sets them for a worker, less
+    the settling (``collector_hooks``' ``SettleAfterCompile`` would freeze this test process's
+    heap; ``tests/test_settle.py`` runs the hooks as they are)."""
     return {
         "post_collect_hook": start_deferred_compiles,
         "pre_collect_hook": lambda: finish_deferred_compiles() and None,
