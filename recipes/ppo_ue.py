@@ -16,6 +16,7 @@ import multiprocessing
 import multiprocessing.forkserver
 import sys
 
+from recipes.builders.worker_preload import WORKER_PRELOAD
 from recipes.runs.cores import available_cores
 
 if (
@@ -29,12 +30,7 @@ if (
     # trainer's threads or open files. Set only when run as a script in a process that has not
     # chosen a start method yet (importing TorchRL chooses spawn): an importer keeps its own.
     multiprocessing.set_start_method("forkserver")
-    # pandas too: each worker's Collector imports it (TorchRL's zero-filled buffers go through
-    # tensordict's TensorDict.from_any, which imports pandas wherever it is installed); and
-    # torch.compile's backend, which a worker's compiled policy loads at its first call
-    multiprocessing.set_forkserver_preload(
-        ["recipes.builders.factories", "pandas", "recipes.builders.compiler_preload"]
-    )
+    multiprocessing.set_forkserver_preload(WORKER_PRELOAD)
     if available_cores() > 1 and not {"-m", "--multirun"} & set(sys.argv[1:]):
         # a single run on several cores gets several workers by default: the server starts
         # now and imports on another core while this process imports, so the workers are

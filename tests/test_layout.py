@@ -97,6 +97,25 @@ def test_the_forkserver_preload_loads_the_compilers_backend_that_the_builders_le
     assert proc.stdout.split() == ["False", "True"]
 
 
+def test_workers_fork_from_a_server_whose_imports_are_frozen():
+    """The recipe's forkserver preload ends by freezing the heap: a process forked from that
+    server starts with the server's imports in the permanent generation (an empty one
+    without the freeze), which its full collections skip."""
+    code = (
+        "import gc, multiprocessing\n"
+        "from recipes.builders.worker_preload import WORKER_PRELOAD\n"
+        "multiprocessing.set_forkserver_preload(WORKER_PRELOAD)\n"
+        "with multiprocessing.get_context('forkserver').Pool(1) as pool:\n"
+        "    print(WORKER_PRELOAD[-1], pool.apply(gc.get_freeze_count), gc.get_freeze_count())"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    last, in_worker, here = proc.stdout.split()
+    assert last == "recipes.builders.frozen_preload"
+    assert int(here) == 0  # this process froze nothing: the worker's objects are the server's
+    assert int(in_worker) > 100_000  # torch alone is several hundred thousand objects
+
+
 def test_the_forkserver_preload_imports_where_torch_compile_refuses():
     """A preload that raised would stop the forkserver, and with it every run with workers."""
     code = (
