@@ -1,6 +1,8 @@
-"""The throughput benchmark runs end to end and produces its table (no timing asserted)."""
+"""The benchmarks run end to end and produce their tables (no timing asserted)."""
 
 import importlib.util
+import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -170,3 +172,24 @@ def test_bad_counts_are_refused_in_one_line():
             cwd=ROOT, capture_output=True, text=True, timeout=120,
         )  # fmt: skip
         assert proc.returncode == 2 and proc.stderr.strip() == f"error: {says} (see --help)"
+
+
+def test_collection_benchmark_times_each_layer_of_a_worker():
+    cmd = [sys.executable, "benchmarks/collection.py", "--envs", "4", "--frames", "64",
+           "--batches", "1", "--json"]  # fmt: skip
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert (result["envs"], result["steps"], result["batches"]) == (4, 16, 1)
+    ms = result["ms_per_batch"]
+    assert list(ms) == ["gymnasium", "TorchRL env", "compiled gate", "Collector"]
+    assert all(math.isfinite(value) and value > 0 for value in ms.values())
+
+
+def test_collection_benchmark_refuses_fewer_frames_than_envs_in_one_line():
+    proc = subprocess.run(
+        [sys.executable, "benchmarks/collection.py", "--envs", "4", "--frames", "2"],
+        cwd=ROOT, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines()[-1].startswith("error: --frames (2) is less than")
