@@ -77,11 +77,17 @@ def test_no_private_name_is_imported_across_modules():
     assert private == []
 
 
-def test_the_multi_agent_app_does_not_load_gymnasium():
-    code = "import sys, recipes.mappo_ue; print('gymnasium' in sys.modules)"
+def python_output(code: str) -> str:
+    """What ``python -c code`` prints, run from the repository root; it must exit 0."""
     proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr[-2000:]
-    assert proc.stdout.strip() == "False"
+    return proc.stdout
+
+
+def test_the_multi_agent_app_does_not_load_gymnasium():
+    code = "import sys, recipes.mappo_ue; print('gymnasium' in sys.modules)"
+    stdout = python_output(code)
+    assert stdout.strip() == "False"
 
 
 def test_the_forkserver_preload_loads_the_compilers_backend_that_the_builders_leave_unloaded():
@@ -92,9 +98,8 @@ def test_the_forkserver_preload_loads_the_compilers_backend_that_the_builders_le
         f"import sys, recipes.builders.factories; print({backend}); "
         f"import recipes.builders.compiler_preload; print({backend})"
     )
-    proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    assert proc.stdout.split() == ["False", "True"]
+    stdout = python_output(code)
+    assert stdout.split() == ["False", "True"]
 
 
 def test_workers_fork_from_a_server_whose_imports_are_frozen():
@@ -108,9 +113,8 @@ def test_workers_fork_from_a_server_whose_imports_are_frozen():
         "with multiprocessing.get_context('forkserver').Pool(1) as pool:\n"
         "    print(WORKER_PRELOAD[-1], pool.apply(gc.get_freeze_count), gc.get_freeze_count())"
     )
-    proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    last, in_worker, here = proc.stdout.split()
+    stdout = python_output(code)
+    last, in_worker, here = stdout.split()
     assert last == "recipes.builders.frozen_preload"
     assert int(here) == 0  # this process froze nothing: the worker's objects are the server's
     assert int(in_worker) > 100_000  # torch alone is several hundred thousand objects
@@ -126,9 +130,8 @@ def test_the_forkserver_preload_imports_where_torch_compile_refuses():
         "import recipes.builders.compiler_preload\n"
         "print('imported')"
     )
-    proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    assert proc.stdout.strip() == "imported"
+    stdout = python_output(code)
+    assert stdout.strip() == "imported"
 
 
 def test_the_readme_layout_table_names_each_folder():
