@@ -27,6 +27,7 @@ from __future__ import annotations
 import json
 import statistics
 import time
+from collections.abc import Callable
 
 import numpy as np
 import torch
@@ -45,9 +46,9 @@ from torchrl_ue import UncertaintyGate
 LAYERS = ("gymnasium", "TorchRL env", "compiled gate", "Collector")
 
 
-def layers(envs: int, frames: int, seed: int = 0) -> dict:
-    """``{layer: a function that collects one batch of frames}``, built as the recipe builds a
-    worker of ``experiment=standard``."""
+def layers(envs: int, frames: int, seed: int = 0) -> tuple[dict, int]:
+    """``({layer: a function that collects one batch of frames}, steps a batch)``, built as the
+    recipe builds a worker of ``experiment=standard``."""
     with initialize_config_dir(CONFIGS, version_base="1.3"):
         cfg = compose("config", overrides=["experiment=standard", "env=walker2d"])
     name, horizon = cfg.env.name, int(cfg.env.max_episode_steps)
@@ -67,25 +68,21 @@ def layers(envs: int, frames: int, seed: int = 0) -> dict:
             if done.any():
                 venv.reset(options={"reset_mask": done})
 
-    carried = {}
-    env = make_env(name, envs, horizon, seed=seed)
-    carried["env"] = env.reset()
+    def stepping(act: Callable) -> Callable[[], None]:
+        """A batch of ``step_and_maybe_reset`` on an env of its own, ``act`` setting each
+        step's action in the carried TensorDict."""
+        env = make_env(name, envs, horizon, seed=seed)
+        carried = env.reset()
 
-    def torchrl_env() -> None:
-        tensordict = carried["env"]
-        for _ in range(steps):
-            tensordict.set("action", torch.randn(envs, action_dim))
-            _, tensordict = env.step_and_maybe_reset(tensordict)
-        carried["env"] = tensordict
+        def batch() -> None:
+            nonlocal carried
+            for _ in range(steps):
+                _, carried = env.step_and_maybe_reset(act(carried))
 
-    gated_env = make_env(name, envs, horizon, seed=seed)
-    carried["gate"] = gated_env.reset()
+        return batch
 
-    def compiled_gate() -> None:
-        tensordict = carried["gate"]
-        for _ in range(steps):
-            _, tensordict = gated_env.step_and_maybe_reset(policy(tensordict))
-        carried["gate"] = tensordict
+    def normal_actions(tensordict):
+        return tensordict.set("action", torch.randn(envs, action_dim))
 
     collector = Collector(
         lambda: make_env(name, envs, horizon, seed=seed),
@@ -102,7 +99,8 @@ def layers(envs: int, frames: int, seed: int = 0) -> dict:
     def collect() -> None:
         next(batches)
 
-    return dict(zip(LAYERS, (gymnasium, torchrl_env, compiled_gate, collect))), steps
+    runs = (gymnasium, stepping(normal_actions), stepping(policy), collect)
+    return dict(zip(LAYERS, runs)), steps
 
 
 def measure(envs: int, frames: int, batches: int) -> dict:
