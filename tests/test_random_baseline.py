@@ -15,10 +15,13 @@ def test_unknown_env_is_one_line_error(capsys):
     assert "Traceback" not in err
 
 
-def test_episodes_must_be_positive(capsys):
-    with pytest.raises(SystemExit):
-        random_baseline.main(["--env", "Hopper-v5", "--episodes", "0"])
-    assert "--episodes and --max-steps must be at least 1" in capsys.readouterr().err
+@pytest.mark.parametrize("flag", ["--episodes", "--max-steps"])
+def test_counts_must_be_positive(capsys, flag):
+    with pytest.raises(SystemExit) as exit_info:
+        random_baseline.main(["--env", "Hopper-v5", flag, "0"])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert err == f"error: argument {flag}: '0' is not a positive integer (see --help)\n"
 
 
 def test_csv_row_per_env_replaced_on_rerun(tmp_path):

@@ -35,13 +35,11 @@ def random_returns(env_name: str, episodes: int, max_steps: int, seed: int) -> t
 def main(argv: list[str] | None = None) -> None:
     parser = cli.Parser(description=__doc__.splitlines()[0])
     parser.add_argument("--env", nargs="+", default=["Walker2d-v5"])
-    parser.add_argument("--episodes", type=int, default=100)
-    parser.add_argument("--max-steps", type=int, default=2048)
+    parser.add_argument("--episodes", type=cli.count, default=100)
+    parser.add_argument("--max-steps", type=cli.count, default=2048)
     parser.add_argument("--seed", type=cli.seed, default=0)
     parser.add_argument("--out", type=Path, default=None, help="CSV to write the rows to")
     args = parser.parse_args(argv)
-    if args.episodes < 1 or args.max_steps < 1:
-        parser.error("--episodes and --max-steps must be at least 1")
     for name in args.env:
         try:
             gymnasium.spec(name)
