@@ -18,6 +18,11 @@ corrupt file, an unknown option) gives one line and exit status 2, and nothing i
 
 from __future__ import annotations
 
+import gc
+
+if __name__ == "__main__":
+    gc.disable()  # the imports below without cyclic collections (settle.resume_collections)
+
 import argparse
 import csv
 import json
@@ -32,6 +37,7 @@ import torch
 from scipy import stats
 from tqdm import tqdm
 
+from recipes.builders.settle import resume_collections
 from recipes.checks import cli
 from recipes.evaluation.episodes import episode_blocks
 from recipes.evaluation.export import as_tensordict_policy, deterministic_policy, export_policy
@@ -43,6 +49,10 @@ from recipes.evaluation.video import (
     require_mp4_writer,
     write_mp4,
 )
+
+if __name__ == "__main__":
+    resume_collections()  # the imported heap frozen, the cyclic collector on again
+
 
 EVAL_DIR = "eval"
 

@@ -17,6 +17,11 @@ from a ``ReplayBuffer``. The gate makes one explore decision per (env, agent) st
 
 from __future__ import annotations
 
+import gc
+
+if __name__ == "__main__":
+    gc.disable()  # the imports below without cyclic collections (settle.resume_collections)
+
 import math
 import time
 from pathlib import Path
@@ -33,6 +38,7 @@ from torchrl.envs import Compose
 from torchrl.objectives import ClipPPOLoss, ValueEstimators
 
 from recipes.builders.agent_dones import AgentDones
+from recipes.builders.settle import resume_collections
 from recipes.builders.vmas_factories import episode_returns, make_env, make_models
 from recipes.checks.mappo_ue_config import validate_mappo
 from recipes.evaluation.seeds import first_test_seed
@@ -47,6 +53,9 @@ from recipes.runs.files import (
 from recipes.runs.guards import require_finite
 from recipes.runs.quiet import silence_known_noise
 from torchrl_ue import ThresholdScheduler, UncertaintyGate
+
+if __name__ == "__main__":
+    resume_collections()  # the imported heap frozen, the cyclic collector on again
 
 CONFIGS = str(Path(__file__).resolve().parents[1] / "configs")
 CHECKPOINT = "checkpoint.pt"

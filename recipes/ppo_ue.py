@@ -12,6 +12,11 @@ collector's postproc: PU of the batch, next threshold, snapshot of the policy)
 
 from __future__ import annotations
 
+import gc
+
+if __name__ == "__main__":
+    gc.disable()  # the imports below without cyclic collections (settle.resume_collections)
+
 import multiprocessing
 import multiprocessing.forkserver
 import sys
@@ -58,6 +63,7 @@ from recipes.builders.factories import (
     scale_schedule,
     trainer_settle,
 )
+from recipes.builders.settle import resume_collections
 from recipes.builders.update import (
     make_optimizer,
     make_update,
@@ -87,6 +93,9 @@ from recipes.runs.files import (
 from recipes.runs.guards import require_finite
 from recipes.runs.quiet import silence_known_noise
 from torchrl_ue import ThresholdScheduler, UncertaintyGate
+
+if __name__ == "__main__":
+    resume_collections()  # the imported heap frozen, the cyclic collector on again
 
 CONFIGS = str(Path(__file__).resolve().parents[1] / "configs")
 CHECKPOINT = "checkpoint.pt"

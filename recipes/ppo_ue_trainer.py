@@ -14,6 +14,11 @@ carries τ and the snapshot, logging of PU and τ, checkpoints). The recipe
 
 from __future__ import annotations
 
+import gc
+
+if __name__ == "__main__":
+    gc.disable()  # the imports below without cyclic collections (settle.resume_collections)
+
 from pathlib import Path
 
 import hydra
@@ -22,11 +27,15 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
 import torchrl_ue.trainers  # noqa: F401  (registers the trainer configs)
+from recipes.builders.settle import resume_collections
 from recipes.checks.trainer_config import validate_trainer
 from recipes.evaluation.trainer_hooks import TEST_TABLE
 from recipes.runs import lifecycle
 from recipes.runs.ending import next_commands
 from recipes.runs.files import CheckpointError, CSVTable, read_checkpoint
+
+if __name__ == "__main__":
+    resume_collections()  # the imported heap frozen, the cyclic collector on again
 
 CONFIGS = str(Path(__file__).resolve().parents[1] / "configs")
 CHECKPOINT = "trainer.pt"

@@ -88,7 +88,8 @@ def make_pendulum_env(num_envs: int = 2, horizon: int = 40, seed: int = 0) -> Tr
 
 def use_forkserver() -> None:
     """Worker processes fork from a server that has imported torch, TorchRL, the recipe's
-    builders and these, then frozen its heap, as the recipe's workers do when it runs as a
+    builders and these with the cyclic collector off, then frozen its heap and turned the
+    collector on again, as the recipe's workers do when it runs as a
     script, instead of each spawned worker importing them again (importing TorchRL chooses
     spawn). Forkserver workers, like spawned ones, receive the policy and the env builders
     pickled. Where there is no forkserver (Windows), the default stays."""
@@ -96,7 +97,12 @@ def use_forkserver() -> None:
         return
     multiprocessing.set_start_method("forkserver", force=True)
     multiprocessing.set_forkserver_preload(
-        ["tests.conftest", "recipes.builders.factories", "recipes.builders.frozen_preload"]
+        [
+            "recipes.builders.paused_preload",
+            "tests.conftest",
+            "recipes.builders.factories",
+            "recipes.builders.frozen_preload",
+        ]
     )
 
 

@@ -6,6 +6,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 RECIPES = ROOT / "recipes"
 APPS = {"ppo_ue.py", "mappo_ue.py", "ppo_ue_trainer.py", "evaluate.py"}
@@ -103,21 +105,52 @@ def test_the_forkserver_preload_loads_the_compilers_backend_that_the_builders_le
 
 
 def test_workers_fork_from_a_server_whose_imports_are_frozen():
-    """The recipe's forkserver preload ends by freezing the heap: a process forked from that
-    server starts with the server's imports in the permanent generation (an empty one
-    without the freeze), which its full collections skip."""
+    """The recipe's forkserver preload begins by turning the cyclic collector off and ends by
+    freezing the heap and turning it on again: a process forked from that server starts with
+    the server's imports in the permanent generation (an empty one without the freeze), which
+    its full collections skip, and with the collector on."""
     code = (
         "import gc, multiprocessing\n"
         "from recipes.builders.worker_preload import WORKER_PRELOAD\n"
         "multiprocessing.set_forkserver_preload(WORKER_PRELOAD)\n"
         "with multiprocessing.get_context('forkserver').Pool(1) as pool:\n"
-        "    print(WORKER_PRELOAD[-1], pool.apply(gc.get_freeze_count), gc.get_freeze_count())"
+        "    frozen, collecting = pool.apply(gc.get_freeze_count), pool.apply(gc.isenabled)\n"
+        "    print(WORKER_PRELOAD[0], WORKER_PRELOAD[-1], frozen, collecting, gc.get_freeze_count())"
     )
     stdout = python_output(code)
-    last, in_worker, here = stdout.split()
-    assert last == "recipes.builders.frozen_preload"
+    first, last, in_worker, collecting, here = stdout.split()
+    assert (first, last) == ("recipes.builders.paused_preload", "recipes.builders.frozen_preload")
     assert int(here) == 0  # this process froze nothing: the worker's objects are the server's
     assert int(in_worker) > 100_000  # torch alone is several hundred thousand objects
+    assert collecting == "True"
+
+
+@pytest.mark.parametrize("app", sorted(APPS))
+def test_each_app_imports_without_cyclic_collections(app):
+    """Run as a script, an app imports torch, TorchRL and the rest with the cyclic collector
+    off, then freezes what it imported and turns the collector on: no collection starts
+    between torch's import and the freeze (without the pause, hundreds do), and the process
+    ends its start-up collecting. ``--help`` stops each app right after its imports."""
+    # each collection between torch's import and the first frozen one counted (no further:
+    # gc.get_freeze_count walks the whole frozen generation)
+    code = (
+        "import gc, runpy, sys\n"
+        "before_freeze, frozen = [], []\n"
+        "def seen(phase, info):\n"
+        "    if phase == 'start' and 'torch' in sys.modules and not frozen:\n"
+        "        (frozen if gc.get_freeze_count() else before_freeze).append(1)\n"
+        "gc.callbacks.append(seen)\n"
+        f"sys.argv = ['recipes/{app}', '--help']\n"
+        "try:\n"
+        f"    runpy.run_path('recipes/{app}', run_name='__main__')\n"
+        "except SystemExit:\n"
+        "    pass\n"
+        "print(sum(before_freeze), gc.get_freeze_count(), gc.isenabled())"
+    )
+    collections_before, frozen, collecting = python_output(code).split()[-3:]
+    assert int(collections_before) == 0
+    assert int(frozen) > 100_000
+    assert collecting == "True"
 
 
 def test_the_forkserver_preload_imports_where_torch_compile_refuses():

@@ -36,6 +36,20 @@ def freeze_heap() -> None:
     gc.freeze()
 
 
+def resume_collections() -> None:
+    """The end of a process's start-up imports, begun with ``gc.disable()``: the imported heap
+    frozen (:func:`freeze_heap`), then Python's cyclic collector on again for what the process
+    makes from now on.
+
+    While torch, TorchRL, Hydra and the envs are imported, the collector would otherwise run
+    every few hundred allocations and, in each full collection, traverse the whole heap the
+    imports have built so far, again and again: about a quarter of the imports' CPU time
+    (``docs/performance.md``, *Start-up and warm-up*). Each app and the collector workers'
+    forkserver (``recipes/builders/paused_preload.py``) import with it off and call this after."""
+    freeze_heap()
+    gc.enable()
+
+
 def narrow_compiled_guards():
     """From now on this process's compiled code checks only the guards that choose between
     its traces (``torch.compiler.set_stance``'s ``skip_guard_eval_unsafe``; a recompilation
