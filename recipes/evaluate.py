@@ -53,7 +53,6 @@ from recipes.evaluation.video import (
 if __name__ == "__main__":
     resume_collections()  # the imported heap frozen, the cyclic collector on again
 
-
 EVAL_DIR = "eval"
 
 
