@@ -55,6 +55,7 @@ from hydra.types import RunMode
 from omegaconf import DictConfig
 from torchrl.objectives.value import GAE
 
+from recipes.builders.compiler_backend import load_backend_in_thread
 from recipes.builders.factories import (
     make_collector,
     make_loss,
@@ -193,23 +194,7 @@ def _train(begun: lifecycle.RunStart) -> None:
         eps=cfg.optim.adam_eps,
         tensor_lr=cfg.compile.step and cfg.optim.anneal_lr,
     )
-    # Clipped per network: one global norm would let the critic's (unnormalised-return) gradient
-    # shrink the actor's step.
-    clip_groups = [list(actor.parameters()), list(critic.parameters())]
-    # one gradient step; compile.step compiles its forward, backward and clips, compile.loss
-    # only the loss's forward
     compile_kwargs = {"mode": cfg.compile.mode}
-    update = make_update(
-        torch.compile(loss_module, **compile_kwargs) if cfg.compile.loss else loss_module,
-        optim,
-        clip_groups,
-        cfg.optim.max_grad_norm,
-        compile_kwargs=compile_kwargs if cfg.compile.step else None,
-    )
-    batch_keys = minibatch_keys(loss_module)  # what a minibatch carries to the loss
-    advantage_fn = (
-        torch.compile(advantage, **compile_kwargs) if cfg.compile.advantage else advantage
-    )
 
     # ---- resume -------------------------------------------------------------------------
     total = int(cfg.collector.total_frames)
@@ -241,6 +226,10 @@ def _train(begun: lifecycle.RunStart) -> None:
             require_finite(progress.iteration + 1, name, batch[key])
         return scheduler(batch)
 
+    # the trainer's compiled step needs torch.compile's backend (about 0.6 s of imports): with
+    # workers, it loads in a thread while the collector's construction waits on them
+    compiles_here = cfg.compile.step or cfg.compile.loss or cfg.compile.advantage
+    backend = load_backend_in_thread() if compiles_here and cfg.collector.workers > 1 else None
     collector = make_collector(
         cfg.env,
         cfg.collector,
@@ -250,6 +239,25 @@ def _train(begun: lifecycle.RunStart) -> None:
         seed=cfg.seed + progress.iteration,  # a resumed run does not replay the same env seeds
         compile_policy=compile_kwargs if cfg.compile.policy else False,
         narrow_guards=cfg.compile.narrow_guards,
+    )
+    if backend is not None:
+        backend.join()
+
+    # ---- the gradient step --------------------------------------------------------------
+    # Clipped per network: one global norm would let the critic's (unnormalised-return) gradient
+    # shrink the actor's step.
+    clip_groups = [list(actor.parameters()), list(critic.parameters())]
+    # compile.step compiles its forward, backward and clips, compile.loss only the loss's forward
+    update = make_update(
+        torch.compile(loss_module, **compile_kwargs) if cfg.compile.loss else loss_module,
+        optim,
+        clip_groups,
+        cfg.optim.max_grad_norm,
+        compile_kwargs=compile_kwargs if cfg.compile.step else None,
+    )
+    batch_keys = minibatch_keys(loss_module)  # what a minibatch carries to the loss
+    advantage_fn = (
+        torch.compile(advantage, **compile_kwargs) if cfg.compile.advantage else advantage
     )
 
     # the same test episodes at every evaluation, over eval.workers processes

@@ -104,6 +104,24 @@ def test_the_forkserver_preload_loads_the_compilers_backend_that_the_builders_le
     assert stdout.split() == ["False", "True"]
 
 
+def test_the_trainer_loads_the_compilers_backend_in_a_thread_it_joins():
+    """The trainer loads ``torch.compile``'s backend in a thread while its collector's
+    construction waits on the workers: importing the loader loads nothing, the thread does,
+    and it is not a daemon (a process that ends early waits for its imports to finish)."""
+    backend = "'torch._inductor.compile_fx' in sys.modules"
+    code = (
+        "import sys\n"
+        "from recipes.builders.compiler_backend import load_backend_in_thread\n"
+        f"print({backend})\n"
+        "thread = load_backend_in_thread()\n"
+        "print(thread.daemon)\n"
+        "thread.join()\n"
+        f"print({backend})"
+    )
+    stdout = python_output(code)
+    assert stdout.split() == ["False", "False", "True"]
+
+
 def test_workers_fork_from_a_server_whose_imports_are_frozen():
     """The recipe's forkserver preload begins by turning the cyclic collector off and ends by
     freezing the heap and turning it on again: a process forked from that server starts with

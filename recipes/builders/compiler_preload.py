@@ -1,12 +1,9 @@
 """Preloaded by the forkserver that collector workers fork from (``recipes/ppo_ue.py``):
-``torch.compile``'s default backend, loaded once in the server instead of at each worker's
-first compiled call. Making a compiled callable loads inductor; nothing is compiled here.
-Where ``torch.compile`` refuses this Python or platform, nothing is loaded and the server
-starts as without it (a preload that raised would stop the server, and every run with workers)."""
+``torch.compile``'s default backend (:func:`~recipes.builders.compiler_backend.load_backend`),
+loaded once in the server instead of at each worker's first compiled call. Nothing is compiled
+here; a preload that raised would stop the server, and every run with workers, so a torch whose
+Dynamo refuses this Python loads nothing."""
 
-import torch
+from recipes.builders.compiler_backend import load_backend
 
-try:
-    torch.compile(lambda x: x)
-except Exception:  # noqa: BLE001 - a torch whose Dynamo refuses this Python
-    pass
+load_backend()
