@@ -229,7 +229,7 @@ def _train(begun: lifecycle.RunStart) -> None:
     # the trainer's compiled step needs torch.compile's backend (about 0.6 s of imports): with
     # workers, it loads in a thread while the collector's construction waits on them
     compiles_here = cfg.compile.step or cfg.compile.loss or cfg.compile.advantage
-    backend = load_backend_in_thread() if compiles_here and cfg.collector.workers > 1 else None
+    backend = load_backend_in_thread() if compiles_here and int(cfg.collector.workers) > 1 else None
     collector = make_collector(
         cfg.env,
         cfg.collector,
