@@ -148,7 +148,10 @@ def test_each_app_imports_without_cyclic_collections(app):
     """Run as a script, an app imports torch, TorchRL and the rest with the cyclic collector
     off, then freezes what it imported and turns the collector on: no collection starts
     between torch's import and the freeze (without the pause, hundreds do), and the process
-    ends its start-up collecting. ``--help`` stops each app right after its imports."""
+    ends its start-up collecting. ``--version`` (Hydra's parser, which answers it before any
+    composition) or ``--help`` (``evaluate.py``'s argparse) stops each app right after its
+    imports; Hydra's ``--help`` would compose the help of every group in the ConfigStore."""
+    flag = "--help" if app == "evaluate.py" else "--version"
     # each collection between torch's import and the first frozen one counted (no further:
     # gc.get_freeze_count walks the whole frozen generation)
     code = (
@@ -158,7 +161,7 @@ def test_each_app_imports_without_cyclic_collections(app):
         "    if phase == 'start' and 'torch' in sys.modules and not frozen:\n"
         "        (frozen if gc.get_freeze_count() else before_freeze).append(1)\n"
         "gc.callbacks.append(seen)\n"
-        f"sys.argv = ['recipes/{app}', '--help']\n"
+        f"sys.argv = ['recipes/{app}', '{flag}']\n"
         "try:\n"
         f"    runpy.run_path('recipes/{app}', run_name='__main__')\n"
         "except SystemExit:\n"
