@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 
 import pytest
 import torch
 import yaml
 
 from tests.recipe_helpers import (  # noqa: F401
+    RECIPE,
     ROOT,
     TIME_COLUMNS,
     read_csv,
@@ -354,18 +357,28 @@ def test_compiled_update_trains_like_the_eager_one(tmp_path, eager_run, compiled
 )
 def test_narrowed_guards_change_no_value(tmp_path, compiled_keys):
     """From the trainer's third iteration (a worker's second batch) the compiled code checks
-    only the guards between its traces: the run is the same as with every guard checked."""
+    only the guards between its traces: the run is the same as with every guard checked.
+
+    One process runs both as a two-job sweep (Hydra's basic launcher runs its jobs in turn in
+    its own process): job 0 narrowed, as a user's run is from a fresh process; job 1 with every
+    guard checked, which re-checks in full whatever traces job 0 left (the stance restored at
+    job 0's end: a sweep's next job compiles as usual)."""
+    cmd = [sys.executable, str(RECIPE), "-m", "experiment=smoke", f"hydra.sweep.dir={tmp_path}",
+           "hydra.sweep.subdir=${hydra.job.num}", "compile.narrow_guards=true,false",
+           "optim.anneal_lr=true", "collector.total_frames=1024", *compiled_keys]  # fmt: skip
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
     runs = {}
-    for narrow in ("true", "false"):
-        run_recipe(tmp_path / narrow, "optim.anneal_lr=true", "collector.total_frames=1024",
-                   f"compile.narrow_guards={narrow}", *compiled_keys)  # fmt: skip
+    for job, narrow in (("0", True), ("1", False)):
+        config = yaml.safe_load((tmp_path / job / "config.yaml").read_text())
+        assert config["compile"]["narrow_guards"] is narrow
         runs[narrow] = [
             {k: v for k, v in row.items() if k not in TIME_COLUMNS}
-            for row in read_csv(tmp_path / narrow / "metrics.csv")
+            for row in read_csv(tmp_path / job / "metrics.csv")
         ]
-    assert len(runs["true"]) == 4 and runs["true"] == runs["false"]
-    assert runs["true"][3]["lr"] != runs["true"][2]["lr"]  # annealed after the trainer settled
-    tests = [read_csv(tmp_path / narrow / "test.csv") for narrow in ("true", "false")]
+    assert len(runs[True]) == 4 and runs[True] == runs[False]
+    assert runs[True][3]["lr"] != runs[True][2]["lr"]  # annealed after the trainer settled
+    tests = [read_csv(tmp_path / job / "test.csv") for job in ("0", "1")]
     assert len(tests[0]) == 2 and tests[0] == tests[1]
 
 
