@@ -19,6 +19,10 @@ in gymnasium's ``SyncVectorEnv``) for ``--frames`` frames, the four alternating 
 - ``Collector``: TorchRL's ``Collector`` over the same env and policy, as ``make_collector``
   configures it: its per-step bookkeeping (trajectory ids, the step written into its buffer).
 
+Beside them, in the same rotation, what ``SyncGymEnv`` stands for: ``GymWrapper`` over the same
+kind of vector env with ``DoubleToFloat``, ``StepCounter`` and ``RewardSum`` (the same keys and
+values, ``tests/test_vector_env.py``) stepped as the ``TorchRL env`` layer is.
+
 Prints ms per batch and µs per step (medians over ``--batches``) and what each layer adds.
 """
 
@@ -29,10 +33,13 @@ import statistics
 import time
 from collections.abc import Callable
 
+import gymnasium as gym
 import numpy as np
 import torch
+from gymnasium.vector import AutoresetMode, SyncVectorEnv
 from hydra import compose, initialize_config_dir
 from torchrl.collectors import Collector
+from torchrl.envs import Compose, DoubleToFloat, GymWrapper, RewardSum, StepCounter, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from tqdm import tqdm
 
@@ -44,6 +51,22 @@ from recipes.ppo_ue import CONFIGS
 from torchrl_ue import UncertaintyGate
 
 LAYERS = ("gymnasium", "TorchRL env", "compiled gate", "Collector")
+# timed beside the layers, in their rotation: the stock TorchRL env stack SyncGymEnv replaces
+STOCK_ENV = "GymWrapper + transforms"
+
+
+def stock_env(name: str, envs: int, horizon: int, seed: int) -> TransformedEnv:
+    """``GymWrapper`` over ``SyncVectorEnv`` (TorchRL resetting the sub-envs) with the three
+    transforms whose outputs ``SyncGymEnv`` gives itself."""
+    venv = SyncVectorEnv(
+        [lambda: gym.make(name, max_episode_steps=horizon, disable_env_checker=True)] * envs,
+        autoreset_mode=AutoresetMode.DISABLED,
+    )
+    env = TransformedEnv(
+        GymWrapper(venv, device="cpu"), Compose(DoubleToFloat(), StepCounter(), RewardSum())
+    )
+    env.set_seed(seed)
+    return env
 
 
 def layers(envs: int, frames: int, seed: int = 0) -> tuple[dict, int]:
@@ -68,10 +91,10 @@ def layers(envs: int, frames: int, seed: int = 0) -> tuple[dict, int]:
             if done.any():
                 venv.reset(options={"reset_mask": done})
 
-    def stepping(act: Callable) -> Callable[[], None]:
-        """A batch of ``step_and_maybe_reset`` on an env of its own, ``act`` setting each
-        step's action in the carried TensorDict."""
-        env = make_env(name, envs, horizon, seed=seed)
+    def stepping(act: Callable, make: Callable = make_env) -> Callable[[], None]:
+        """A batch of ``step_and_maybe_reset`` on an env of its own (``make``'s), ``act``
+        setting each step's action in the carried TensorDict."""
+        env = make(name, envs, horizon, seed=seed)
         carried = env.reset()
 
         def batch() -> None:
@@ -100,7 +123,7 @@ def layers(envs: int, frames: int, seed: int = 0) -> tuple[dict, int]:
         next(batches)
 
     runs = (gymnasium, stepping(normal_actions), stepping(policy), collect)
-    return dict(zip(LAYERS, runs)), steps
+    return {**dict(zip(LAYERS, runs)), STOCK_ENV: stepping(normal_actions, stock_env)}, steps
 
 
 def measure(envs: int, frames: int, batches: int) -> dict:
@@ -155,6 +178,12 @@ def main() -> None:
             f"| {ms[layer] / floor:.2f}x |"
         )
         below = ms[layer]
+    stock = ms[STOCK_ENV]
+    print(
+        f"\ninstead of SyncGymEnv, {STOCK_ENV} (DoubleToFloat, StepCounter, RewardSum): "
+        f"{stock:.1f} ms a batch, {stock / ms['TorchRL env']:.2f}x the TorchRL env layer, "
+        f"{stock / floor:.2f}x gymnasium"
+    )
     print("\nThe whole run's phases against their floors: python benchmarks/throughput.py")
 
 

@@ -182,7 +182,9 @@ def test_collection_benchmark_times_each_layer_of_a_worker():
     result = json.loads(proc.stdout.strip().splitlines()[-1])
     assert (result["envs"], result["steps"], result["batches"]) == (4, 16, 1)
     ms = result["ms_per_batch"]
-    assert list(ms) == ["gymnasium", "TorchRL env", "compiled gate", "Collector"]
+    assert list(ms) == [
+        "gymnasium", "TorchRL env", "compiled gate", "Collector", "GymWrapper + transforms"
+    ]  # fmt: skip
     assert all(math.isfinite(value) and value > 0 for value in ms.values())
 
 
