@@ -39,6 +39,15 @@ def run_recipe(run_dir: Path, *overrides: str, check: bool = True) -> subprocess
     return proc
 
 
+def run_sweep(sweep_dir: Path, *overrides: str) -> subprocess.CompletedProcess:
+    """``recipes/ppo_ue.py -m`` into ``sweep_dir`` as a process of its own (its launcher's
+    jobs: for Hydra's basic launcher, in turn in that process); fails unless it exits 0."""
+    cmd = [sys.executable, str(RECIPE), "-m", f"hydra.sweep.dir={sweep_dir}", *overrides]
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return proc
+
+
 def process_tree(root: int) -> dict[int, bytes]:
     """The processes below ``root`` (children, their children, ...) with their command lines."""
     parents, cmdlines = {}, {}

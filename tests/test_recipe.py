@@ -3,21 +3,19 @@
 from __future__ import annotations
 
 import math
-import subprocess
-import sys
 
 import pytest
 import torch
 import yaml
 
 from tests.recipe_helpers import (  # noqa: F401
-    RECIPE,
     ROOT,
     TIME_COLUMNS,
     read_csv,
     recipe_module,
     run_recipe,
     run_recipe_here,
+    run_sweep,
 )
 
 
@@ -363,11 +361,9 @@ def test_narrowed_guards_change_no_value(tmp_path, compiled_keys):
     its own process): job 0 narrowed, as a user's run is from a fresh process; job 1 with every
     guard checked, which re-checks in full whatever traces job 0 left (the stance restored at
     job 0's end: a sweep's next job compiles as usual)."""
-    cmd = [sys.executable, str(RECIPE), "-m", "experiment=smoke", f"hydra.sweep.dir={tmp_path}",
-           "hydra.sweep.subdir=${hydra.job.num}", "compile.narrow_guards=true,false",
-           "optim.anneal_lr=true", "collector.total_frames=1024", *compiled_keys]  # fmt: skip
-    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    run_sweep(tmp_path, "experiment=smoke", "hydra.sweep.subdir=${hydra.job.num}",
+              "compile.narrow_guards=true,false", "optim.anneal_lr=true",
+              "collector.total_frames=1024", *compiled_keys)  # fmt: skip
     runs = {}
     for job, narrow in (("0", True), ("1", False)):
         config = yaml.safe_load((tmp_path / job / "config.yaml").read_text())

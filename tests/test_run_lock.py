@@ -10,7 +10,13 @@ import time
 from pathlib import Path
 
 from recipes.runs.lock import LOCK_FILE, RunLock
-from tests.recipe_helpers import RECIPE, ROOT, read_csv, recipe_command, run_recipe_here
+from tests.recipe_helpers import (
+    ROOT,
+    read_csv,
+    recipe_command,
+    run_recipe_here,
+    run_sweep,
+)
 
 LONG = ("collector.total_frames=1000000", "policy.annealing_frames=4096")
 
@@ -90,12 +96,9 @@ def test_second_start_is_refused_and_a_killed_run_resumes(tmp_path):
 
 def test_sweep_skips_a_job_whose_directory_another_job_holds(tmp_path):
     # two jobs, one directory: the first to lock it trains, the other is reported skipped
-    cmd = [sys.executable, str(RECIPE), "-m", "experiment=smoke", "resume=auto",
-           "collector.total_frames=4096", "policy.annealing_frames=4096", "seed=0,1",
-           "hydra/launcher=joblib", "hydra.launcher.n_jobs=2",
-           f"hydra.sweep.dir={tmp_path}", "hydra.sweep.subdir=shared"]  # fmt: skip
-    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    proc = run_sweep(tmp_path, "experiment=smoke", "resume=auto", "collector.total_frames=4096",
+                     "policy.annealing_frames=4096", "seed=0,1", "hydra/launcher=joblib",
+                     "hydra.launcher.n_jobs=2", "hydra.sweep.subdir=shared")  # fmt: skip
     run = tmp_path / "shared"
     assert proc.stderr.count(f"run {run} skipped: in use by another process") == 1
     assert "failed" not in proc.stderr and not (run / "FAILED").exists()

@@ -14,17 +14,21 @@ from pathlib import Path
 import pytest
 
 from recipes.runs.lock import LOCK_FILE
-from tests.recipe_helpers import RECIPE, ROOT, read_csv, recipe_module, run_main_here  # noqa: F401
+from tests.recipe_helpers import (  # noqa: F401
+    RECIPE,
+    ROOT,
+    read_csv,
+    recipe_module,
+    run_main_here,
+    run_sweep,
+)
 
 TINY = ("experiment=smoke", "collector.total_frames=512", "eval.interval=512",
         "checkpoint.interval=512", "resume=auto")  # fmt: skip
 
 
 def sweep(sweep_dir: Path, *overrides: str) -> subprocess.CompletedProcess:
-    cmd = [sys.executable, str(RECIPE), "-m", *TINY, f"hydra.sweep.dir={sweep_dir}", *overrides]
-    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    return proc
+    return run_sweep(sweep_dir, *TINY, *overrides)
 
 
 # the studies' own launcher (joblib, one job per available core)
