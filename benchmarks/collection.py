@@ -20,8 +20,8 @@ in gymnasium's ``SyncVectorEnv``) for ``--frames`` frames, the four alternating 
   configures it: its per-step bookkeeping (trajectory ids, the step written into its buffer).
 
 Beside them, in the same rotation, what ``SyncGymEnv`` stands for: ``GymWrapper`` over the same
-kind of vector env with ``DoubleToFloat``, ``StepCounter`` and ``RewardSum`` (the same keys and
-values, ``tests/test_vector_env.py``) stepped as the ``TorchRL env`` layer is.
+vector env with ``DoubleToFloat``, ``StepCounter`` and ``RewardSum`` (the same keys and values,
+``tests/test_vector_env.py``) stepped as the ``TorchRL env`` layer is.
 
 Prints ms per batch and µs per step (medians over ``--batches``) and what each layer adds.
 """
@@ -33,10 +33,8 @@ import statistics
 import time
 from collections.abc import Callable
 
-import gymnasium as gym
 import numpy as np
 import torch
-from gymnasium.vector import AutoresetMode, SyncVectorEnv
 from hydra import compose, initialize_config_dir
 from torchrl.collectors import Collector
 from torchrl.envs import Compose, DoubleToFloat, GymWrapper, RewardSum, StepCounter, TransformedEnv
@@ -56,12 +54,10 @@ STOCK_ENV = "GymWrapper + transforms"
 
 
 def stock_env(name: str, envs: int, horizon: int, seed: int) -> TransformedEnv:
-    """``GymWrapper`` over ``SyncVectorEnv`` (TorchRL resetting the sub-envs) with the three
-    transforms whose outputs ``SyncGymEnv`` gives itself."""
-    venv = SyncVectorEnv(
-        [lambda: gym.make(name, max_episode_steps=horizon, disable_env_checker=True)] * envs,
-        autoreset_mode=AutoresetMode.DISABLED,
-    )
+    """``GymWrapper`` with the three transforms whose outputs ``SyncGymEnv`` gives itself, over
+    the vector env ``make_env`` builds (the same sub-envs, TorchRL resetting them), so that
+    only the TorchRL layer differs."""
+    venv = make_env(name, envs, horizon).venv
     env = TransformedEnv(
         GymWrapper(venv, device="cpu"), Compose(DoubleToFloat(), StepCounter(), RewardSum())
     )
