@@ -195,3 +195,23 @@ def test_collection_benchmark_refuses_fewer_frames_than_envs_in_one_line():
     )  # fmt: skip
     assert proc.returncode == 2
     assert proc.stderr.strip().splitlines()[-1].startswith("error: --frames (2) is less than")
+
+
+def test_snapshot_benchmark_times_the_gates_two_forwards_against_one_vmapped_call():
+    """In this process, uncompiled: every variant timed, the vmapped calls' outputs bitwise
+    the two forwards', and the snapshot one update behind (its actions differ)."""
+    import torch
+
+    from benchmarks.snapshot import VARIANTS, measure, networks, variants
+
+    result = measure(envs=4, calls=3, repeats=1, compiled=False)
+    assert list(result["us_per_call"]) == list(VARIANTS)
+    assert all(math.isfinite(us) and us > 0 for us in result["us_per_call"].values())
+    assert result["bitwise_equal"] == {"vmap, stacked once": True, "vmap, stacked each call": True}
+    net, snapshot, obs_dim = networks()
+    observation = torch.randn(4, obs_dim)
+    with torch.no_grad():
+        loc, scale, previous = variants(net, snapshot)["vmap, stacked once"](observation)
+        assert torch.equal(loc, net(observation)[0]) and torch.equal(scale, net(observation)[1])
+        assert torch.equal(previous, snapshot(observation)[0])
+        assert not torch.equal(loc, previous)
