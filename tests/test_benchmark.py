@@ -212,6 +212,7 @@ def test_snapshot_benchmark_times_the_gates_two_forwards_against_one_vmapped_cal
     observation = torch.randn(4, obs_dim)
     with torch.no_grad():
         loc, scale, previous = variants(net, snapshot)["vmap, stacked once"](observation)
-        assert torch.equal(loc, net(observation)[0]) and torch.equal(scale, net(observation)[1])
+        actor_loc, actor_scale = net(observation)
+        assert torch.equal(loc, actor_loc) and torch.equal(scale, actor_scale)
         assert torch.equal(previous, snapshot(observation)[0])
         assert not torch.equal(loc, previous)
